@@ -1,0 +1,10 @@
+"""pdrjax: magnetometer-aided pedestrian dead reckoning in JAX.
+
+Subpackages follow the flow of data (see the README): ``geometry`` (rotation math), ``magnetics``
+(error model, ellipsoid calibration), and the later stages as they land.
+"""
+
+from pdrjax import magnetics as magnetics
+
+__all__ = ["magnetics"]
+__version__ = "0.1.0"

@@ -1,0 +1,432 @@
+"""Initial magnetometer calibration by ellipsoid fitting (paper §1, Eq. 10).
+
+In a fixed place the true field has a constant magnitude ``F``, so error-free readings lie on a sphere and
+readings distorted by ``B̂ = D B + b`` (Eq. 9) lie on the ellipsoid ``|A (B̂ − b)| = F`` with ``A = D⁻¹``.
+
+Gauge. Samples of the magnitude alone cannot tell ``D`` from ``D Qᵀ`` for a rotation ``Q`` (a rotated
+sphere is the same sphere), nor ``A`` from ``s A`` with ``F`` scaled by ``s``. pdrjax fixes both:
+
+- ``A`` is **symmetric positive definite** (the polar factor of ``D⁻¹``: ``A = (D Dᵀ)^(-1/2)``), so a
+  correction never adds a rotation;
+- with ``reference_field=F`` given, ``|A (B̂ − b)| = F``; without it, ``det A = 1`` (the correction keeps
+  the sensor's mean gain) and the fitted ``field`` is the magnitude of the corrected samples.
+
+Method. The samples are centred and scaled to unit RMS radius (so that the solver sees parameters of order
+one in float32 as in float64); a closed-form algebraic quadric fit (linear least squares of
+``xᵀ M x + 2 vᵀ x = 1``) gives the start, falling back to the unit sphere when that quadric is not an
+ellipsoid; optimistix's Levenberg–Marquardt then minimises the radial residual in corrected space,
+``r_i = |S (u_i − c)| − 1`` (the distance of the corrected sample from the sphere, a first-order
+approximation of the orthogonal distance to the ellipsoid). Standard errors come from the Gauss–Newton
+curvature ``σ̂² (JᵀJ)⁻¹`` with ``σ̂² = Σ r² / (n − 9)``, propagated to the gauge above.
+"""
+
+from __future__ import annotations
+
+import math
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optimistix as optx
+from jaxtyping import Array, ArrayLike, Bool, Float, Int
+
+__all__ = ["EllipsoidFit", "FitResult", "fit_ellipsoid"]
+
+NUM_PARAMETERS = 9
+"""An ellipsoid has 9 parameters: the centre (3) and a symmetric shape matrix (6)."""
+
+_COVERAGE_CELLS = 100
+
+# Order of the 6 free entries of a symmetric 3x3 matrix, used for parameters and covariances.
+_SYM_ROWS = (0, 1, 2, 0, 0, 1)
+_SYM_COLS = (0, 1, 2, 1, 2, 2)
+
+
+class FitResult(eqx.Enumeration):
+    """Outcome of `fit_ellipsoid`, one per fit (an array under ``jax.vmap``)."""
+
+    successful = "the fit converged"
+    nonfinite_input = (
+        "the valid samples contain NaN or inf; exclude them with mask=jnp.all(jnp.isfinite(samples), axis=-1)"
+    )
+    too_few_samples = (
+        f"fewer than {NUM_PARAMETERS} valid samples: an ellipsoid has {NUM_PARAMETERS} parameters; "
+        "record the sensor in more orientations"
+    )
+    invalid_reference_field = "reference_field must be a finite, positive field strength in µT"
+    degenerate_geometry = (
+        "the samples are collinear or nearly planar (what a magnetometer sees while only turning about one "
+        "axis, e.g. walking), so the ellipsoid is not determined; rotate the sensor through more orientations "
+        "(or lower min_thickness if a thin but real spread is intended)"
+    )
+    not_converged = (
+        "Levenberg-Marquardt did not converge within max_steps; raise max_steps or look for outliers"
+    )
+    ill_conditioned = (
+        "the Gauss-Newton curvature is singular to working precision: these samples do not determine "
+        "all nine parameters"
+    )
+
+
+class EllipsoidFit(eqx.Module):
+    """Result of `fit_ellipsoid`: the calibration ``B' = A (B̂ − b)`` (paper Eq. 10) and its quality.
+
+    Under ``jax.vmap`` every field gains a leading batch axis. When ``result`` reports bad input
+    (``nonfinite_input``, ``too_few_samples``, ``invalid_reference_field``, ``degenerate_geometry``) the
+    solution and uncertainty fields are NaN; for ``not_converged`` and ``ill_conditioned`` they hold the
+    last iterate, for inspection. Check `ok` before use.
+
+    Attributes:
+        A: correction matrix, ``(3, 3)``, symmetric positive definite (``= D⁻¹`` in the gauge of the module
+            docstring), dimensionless.
+        b: offset (hard iron plus sensor bias), ``(3,)``, µT.
+        field: field strength of the corrected samples, ``()``, µT (the given ``reference_field`` if any).
+        rms_uT: RMS of ``|A (B̂ − b)| − field`` over the valid samples, ``()``, µT.
+        b_std: standard errors of ``b``, ``(3,)``, µT.
+        A_std: standard errors of the entries of ``A``, ``(3, 3)``, symmetric.
+        field_std: standard error of ``field``, ``()``, µT (0 with a reference field).
+        covariance: covariance of ``(b_x, b_y, b_z, A_xx, A_yy, A_zz, A_xy, A_xz, A_yz, field)``,
+            ``(10, 10)``; rank 9 by construction (the gauge ties ``field`` to ``A``).
+        num_samples: number of valid samples used, ``()`` int.
+        eigenvalue_ratio: largest over smallest eigenvalue of ``A`` (1 = no soft iron or scale error).
+        thickness: smallest over largest principal standard deviation of the raw samples (0 = planar).
+        coverage: fraction of 100 equal-area sphere cells holding at least one corrected sample direction.
+        num_steps: Levenberg–Marquardt iterations taken.
+        result: a `FitResult`.
+    """
+
+    # solution
+    A: Float[Array, "3 3"]
+    b: Float[Array, "3"]
+    field: Float[Array, ""]
+    # uncertainty
+    rms_uT: Float[Array, ""]
+    b_std: Float[Array, "3"]
+    A_std: Float[Array, "3 3"]
+    field_std: Float[Array, ""]
+    covariance: Float[Array, "10 10"]
+    # diagnostics
+    num_samples: Int[Array, ""]
+    eigenvalue_ratio: Float[Array, ""]
+    thickness: Float[Array, ""]
+    coverage: Float[Array, ""]
+    num_steps: Int[Array, ""]
+    result: FitResult
+
+    @property
+    def ok(self) -> Bool[Array, ""]:
+        """True where the fit succeeded."""
+        return self.result == FitResult.successful
+
+    def correct(self, samples: Float[ArrayLike, "... 3"]) -> Float[Array, "... 3"]:
+        """Apply the calibration ``B' = A (B̂ − b)`` (paper Eq. 10).
+
+        Args:
+            samples: raw readings ``B̂``, ``(..., 3)``, µT.
+
+        Returns:
+            Corrected field, same shape, µT.
+        """
+        samples = jnp.asarray(samples)
+        leading = (None,) * (samples.ndim - 1)
+        return jnp.einsum("ij,...j->...i", self.A, samples - self.b[leading])
+
+
+# --------------------------------------------------------------------------------------------------------
+# pieces of the fit
+
+
+def _symmetric(entries: Array) -> Array:
+    """(6,) entries in the order (xx, yy, zz, xy, xz, yz) -> symmetric (3, 3)."""
+    matrix = jnp.zeros((3, 3), entries.dtype).at[_SYM_ROWS, _SYM_COLS].set(entries)
+    return matrix + jnp.triu(matrix, 1).T
+
+
+def _entries(matrix: Array) -> Array:
+    """Symmetric (3, 3) -> its (6,) free entries (inverse of `_symmetric`)."""
+    return matrix[_SYM_ROWS, _SYM_COLS]
+
+
+def _safe_norm(x: Array) -> Array:
+    """Euclidean norm over the last axis with a finite gradient at zero (the "double where")."""
+    squared = jnp.sum(x * x, axis=-1)
+    nonzero = squared > 0
+    return jnp.where(nonzero, jnp.sqrt(jnp.where(nonzero, squared, 1.0)), 0.0)
+
+
+def _radial_residuals(params: Array, args: tuple[Array, Array]) -> Array:
+    """Weighted ``|S (u − c)| − 1`` for normalised samples ``u``; params = (c (3), S entries (6))."""
+    u, weights = args
+    centre, shape = params[:3], _symmetric(params[3:])
+    return weights * (_safe_norm((u - centre[None, :]) @ shape) - 1.0)
+
+
+def _algebraic_start(u: Array, weights: Array) -> Array:
+    """Closed-form quadric fit ``uᵀ M u + 2 vᵀ u = 1`` -> start parameters (centre, S) with ``S² ∝ M``.
+
+    Falls back to the unit sphere at the origin (the normalised samples' RMS sphere) when the quadric is
+    not an ellipsoid, so the result is always finite.
+    """
+    x, y, z = u[:, 0], u[:, 1], u[:, 2]
+    design = jnp.stack([x * x, y * y, z * z, 2 * x * y, 2 * x * z, 2 * y * z, 2 * x, 2 * y, 2 * z], axis=-1)
+    gram = (design * weights[:, None]).T @ design
+    eps = jnp.finfo(u.dtype).eps
+    # A relative jitter keeps degenerate (planar) sample sets finite; those are flagged elsewhere.
+    ridge = eps * jnp.trace(gram) * jnp.eye(NUM_PARAMETERS, dtype=u.dtype)
+    theta = jnp.linalg.solve(gram + ridge, design.T @ weights)
+    quadric, linear = _symmetric(theta[:6]), theta[6:]
+    centre = -jnp.linalg.solve(quadric + eps * jnp.eye(3, dtype=u.dtype), linear)
+    level = 1.0 + centre @ quadric @ centre
+    eigenvalues, eigenvectors = jnp.linalg.eigh(quadric / level)
+    is_ellipsoid = jnp.all(eigenvalues > 0) & jnp.all(jnp.isfinite(eigenvalues)) & jnp.all(jnp.isfinite(centre))
+    root = jnp.sqrt(jnp.where(is_ellipsoid, eigenvalues, 1.0))
+    shape = (eigenvectors * root[None, :]) @ eigenvectors.T
+    start = jnp.concatenate([centre, _entries(shape)])
+    sphere = jnp.concatenate([jnp.zeros(3, u.dtype), _entries(jnp.eye(3, dtype=u.dtype))])
+    return jnp.where(is_ellipsoid, start, sphere)
+
+
+def _positive_definite_gauge(params: Array) -> Array:
+    """Replace S by the SPD ``(S²)^½``: the residual depends on ``S²`` only, so nothing else changes."""
+    eigenvalues, eigenvectors = jnp.linalg.eigh(_symmetric(params[3:]))
+    spd = (eigenvectors * jnp.abs(eigenvalues)[None, :]) @ eigenvectors.T
+    return jnp.concatenate([params[:3], _entries(spd)])
+
+
+def _physical(params: Array, mean: Array, scale: Array, reference_field: Array, has_reference: bool) -> Array:
+    """Normalised params -> (b (3), A entries (6), field) in µT, in the documented gauge.
+
+    ``u = (m − mean) / scale`` and ``|S (u − c)| = 1`` give ``|(S / scale)(m − (mean + scale c))| = 1``.
+    """
+    b = mean + scale * params[:3]
+    unit_A = _symmetric(params[3:]) / scale
+    if has_reference:
+        field = reference_field
+    else:
+        field = jnp.cbrt(jnp.linalg.det(unit_A)) ** -1  # makes det(A) = 1
+    return jnp.concatenate([b, _entries(unit_A * field), field[None]])
+
+
+def _fibonacci_sphere(num_points: int, dtype) -> Array:
+    """Nearly equal-area directions on the unit sphere (a Fibonacci lattice), ``(num_points, 3)``."""
+    index = jnp.arange(num_points, dtype=dtype) + 0.5
+    z = 1.0 - 2.0 * index / num_points
+    azimuth = index * (math.pi * (3.0 - math.sqrt(5.0)))
+    radius = jnp.sqrt(1.0 - z * z)
+    return jnp.stack([radius * jnp.cos(azimuth), radius * jnp.sin(azimuth), z], axis=-1)
+
+
+def _coverage(directions: Array, valid: Array) -> Array:
+    """Fraction of sphere cells (nearest lattice direction) that hold at least one valid direction."""
+    lattice = _fibonacci_sphere(_COVERAGE_CELLS, directions.dtype)
+    cell = jnp.argmax(directions @ lattice.T, axis=-1)
+    occupied = jnp.zeros(_COVERAGE_CELLS, bool).at[cell].max(valid)
+    return jnp.mean(occupied.astype(directions.dtype))
+
+
+def _fit_core(
+    samples: Array,
+    mask: Array,
+    reference_field: Array,
+    *,
+    has_reference: bool,
+    max_steps: int,
+    rtol: float,
+    atol: float,
+    min_thickness: float,
+) -> EllipsoidFit:
+    dtype = samples.dtype
+    eps = jnp.finfo(dtype).eps
+    finite = jnp.all(jnp.isfinite(samples), axis=-1)
+    any_nonfinite = jnp.any(mask & ~finite)
+    valid = mask & finite
+    weights = valid.astype(dtype)
+    num_samples = jnp.sum(valid.astype(jnp.int32))
+    count = jnp.maximum(jnp.sum(weights), 1.0)
+
+    # Normalise: centre on the mean, unit RMS radius.
+    clean = jnp.where(valid[:, None], samples, 0.0)
+    mean = jnp.sum(clean, axis=0) / count
+    centred = jnp.where(valid[:, None], clean - mean[None, :], 0.0)
+    principal_variances = jnp.linalg.eigvalsh(centred.T @ centred / count)  # ascending
+    total_variance = jnp.sum(principal_variances)
+    scale = jnp.where(total_variance > 0, jnp.sqrt(jnp.where(total_variance > 0, total_variance, 1.0)), 1.0)
+    largest = jnp.where(principal_variances[2] > 0, principal_variances[2], 1.0)
+    thickness = jnp.sqrt(jnp.clip(principal_variances[0], 0.0) / largest)
+    u = centred / scale
+
+    # Refine the algebraic start by Levenberg-Marquardt on the radial residual.
+    args = (u, weights)
+    solver = optx.LevenbergMarquardt(rtol=rtol, atol=atol)
+    solution = optx.least_squares(
+        _radial_residuals, solver, _algebraic_start(u, weights), args, max_steps=max_steps, throw=False
+    )
+    params = _positive_definite_gauge(solution.value)
+
+    # Gauss-Newton covariance in normalised space, propagated to the physical gauge.
+    residuals = _radial_residuals(params, args)
+    sigma2 = jnp.sum(residuals**2) / jnp.maximum(count - NUM_PARAMETERS, 1.0)
+    jacobian = jax.jacfwd(_radial_residuals)(params, args)
+    curvature = jacobian.T @ jacobian
+    curvature_eigenvalues = jnp.linalg.eigvalsh(curvature)
+    ill_conditioned = curvature_eigenvalues[0] <= 10 * eps * curvature_eigenvalues[-1]
+    ridge = eps * jnp.trace(curvature) * jnp.eye(NUM_PARAMETERS, dtype=dtype)
+    covariance_params = sigma2 * jnp.linalg.inv(curvature + ridge)
+    to_physical = jax.jacfwd(_physical)(params, mean, scale, reference_field, has_reference)
+    covariance = to_physical @ covariance_params @ to_physical.T
+    physical = _physical(params, mean, scale, reference_field, has_reference)
+    b, A, field = physical[:3], _symmetric(physical[3:9]), physical[9]
+    std = jnp.sqrt(jnp.clip(jnp.diagonal(covariance), 0.0))
+    A_eigenvalues = jnp.linalg.eigvalsh(A)
+
+    corrected = jnp.where(valid[:, None], samples - b[None, :], 0.0) @ A
+    directions = corrected / jnp.maximum(_safe_norm(corrected), eps)[:, None]
+
+    # Result code: later assignments take precedence.
+    ref_invalid = jnp.asarray(has_reference) & ~(jnp.isfinite(reference_field) & (reference_field > 0))
+    too_few = num_samples < NUM_PARAMETERS
+    degenerate = thickness < min_thickness
+    bad_input = any_nonfinite | too_few | degenerate | ref_invalid
+    result = FitResult.where(ill_conditioned, FitResult.ill_conditioned, FitResult.successful)
+    result = FitResult.where(solution.result != optx.RESULTS.successful, FitResult.not_converged, result)
+    result = FitResult.where(degenerate, FitResult.degenerate_geometry, result)
+    result = FitResult.where(ref_invalid, FitResult.invalid_reference_field, result)
+    result = FitResult.where(too_few, FitResult.too_few_samples, result)
+    result = FitResult.where(any_nonfinite, FitResult.nonfinite_input, result)
+
+    def unless_bad(x):
+        return jnp.where(bad_input, jnp.full_like(x, jnp.nan), x)
+
+    return EllipsoidFit(
+        A=unless_bad(A),
+        b=unless_bad(b),
+        field=unless_bad(field),
+        rms_uT=unless_bad(field * jnp.sqrt(jnp.sum(residuals**2) / count)),
+        b_std=unless_bad(std[:3]),
+        A_std=unless_bad(_symmetric(std[3:9])),
+        field_std=unless_bad(std[9]),
+        covariance=unless_bad(covariance),
+        num_samples=num_samples,
+        eigenvalue_ratio=unless_bad(A_eigenvalues[2] / A_eigenvalues[0]),
+        thickness=thickness,
+        coverage=unless_bad(_coverage(directions, valid)),
+        num_steps=jnp.asarray(solution.stats["num_steps"], jnp.int32),
+        result=result,
+    )
+
+
+_fit_jit = eqx.filter_jit(_fit_core)
+
+
+def _is_traced(*values) -> bool:
+    return any(isinstance(v, jax.core.Tracer) for v in values)
+
+
+def _check_concrete(samples: np.ndarray, mask: np.ndarray, reference_field) -> None:
+    """Value checks on concrete input: raise what would otherwise become a result code."""
+    bad_rows = np.flatnonzero(mask & ~np.all(np.isfinite(samples), axis=-1))
+    if bad_rows.size:
+        raise ValueError(
+            f"fit_ellipsoid: {bad_rows.size} valid sample(s) contain NaN or inf (first at row {bad_rows[0]}); "
+            "exclude them with mask=jnp.all(jnp.isfinite(samples), axis=-1)"
+        )
+    num_valid = int(mask.sum())
+    if num_valid < NUM_PARAMETERS:
+        raise ValueError(
+            f"fit_ellipsoid: {num_valid} valid sample(s), at least {NUM_PARAMETERS} are needed "
+            f"(an ellipsoid has {NUM_PARAMETERS} parameters); record the sensor in more orientations"
+        )
+    if reference_field is not None:
+        ref = np.asarray(reference_field)
+        if ref.shape != () or not np.isfinite(ref) or ref <= 0:
+            raise ValueError(
+                f"fit_ellipsoid: reference_field must be a finite positive scalar in µT, got {reference_field!r}"
+            )
+
+
+def fit_ellipsoid(
+    samples: Float[ArrayLike, "T 3"],
+    *,
+    mask: Bool[ArrayLike, "T"] | None = None,
+    reference_field: Float[ArrayLike, ""] | None = None,
+    max_steps: int = 100,
+    rtol: float | None = None,
+    atol: float | None = None,
+    min_thickness: float = 0.05,
+    throw: bool = True,
+) -> EllipsoidFit:
+    """Fit the magnetometer error model to readings taken in many orientations (initial calibration).
+
+    Algebraic start, then optimistix Levenberg–Marquardt on the radial residual (see the module docstring
+    for the method and the gauge: ``A`` symmetric positive definite; ``det A = 1`` or
+    ``|A (B̂ − b)| = reference_field``). Jit-compiled; ``jax.vmap(fit_ellipsoid)`` over a batch of sessions
+    compiles once and never raises: each member's ``result`` says what went wrong.
+
+    Args:
+        samples: raw magnetometer readings ``B̂``, ``(T, 3)``, µT, body frame.
+        mask: ``(T,)`` bool, True for samples to use (default: all).
+        reference_field: known field strength in µT (e.g. from IGRF/WMM) fixing the scale of ``A``;
+            default None fits it.
+        max_steps: Levenberg–Marquardt iteration limit (static).
+        rtol, atol: solver tolerances on the normalised parameters (order 1); default ``sqrt(eps)`` of the
+            samples' dtype (1.5e-8 in float64, 3.5e-4 in float32).
+        min_thickness: samples whose smallest principal standard deviation is below this fraction of the
+            largest are ``degenerate_geometry`` (0.05: a ±3° band around a great circle).
+        throw: on concrete (non-traced) input, raise if the fit fails: ``ValueError`` for bad input
+            (wrong shape, NaN/inf, fewer than 9 samples, degenerate geometry, bad reference field),
+            ``RuntimeError`` for a solver failure. Traced calls (under jit/vmap) never raise.
+
+    Returns:
+        An `EllipsoidFit`; ``fit.correct(samples)`` applies the calibration (paper Eq. 10).
+
+    Raises:
+        ValueError: wrong shape (always), and the bad-input cases above on concrete input.
+        TypeError: non-real samples.
+    """
+    samples = jnp.asarray(samples)
+    if samples.ndim != 2 or samples.shape[-1] != 3:
+        raise ValueError(
+            f"fit_ellipsoid: samples must have shape (T, 3) (one reading per row, µT), got {samples.shape}; "
+            "for a batch of sessions use jax.vmap(fit_ellipsoid)"
+        )
+    if jnp.issubdtype(samples.dtype, jnp.complexfloating) or samples.dtype == bool:
+        raise TypeError(f"fit_ellipsoid: samples must be real numbers, got dtype {samples.dtype}")
+    if not jnp.issubdtype(samples.dtype, jnp.floating):
+        samples = samples.astype(jnp.zeros(()).dtype)
+    num_rows = samples.shape[0]
+    mask = jnp.ones(num_rows, bool) if mask is None else jnp.asarray(mask)
+    if mask.shape != (num_rows,):
+        raise ValueError(f"fit_ellipsoid: mask must have shape ({num_rows},) like samples' rows, got {mask.shape}")
+    mask = mask.astype(bool)
+    has_reference = reference_field is not None
+    reference = jnp.asarray(1.0 if reference_field is None else reference_field, samples.dtype)
+    if reference.shape != ():
+        raise ValueError(f"fit_ellipsoid: reference_field must be a scalar, got shape {reference.shape}")
+    default_tol = float(np.sqrt(np.finfo(samples.dtype).eps))
+    output_dtype = samples.dtype
+    if jax.config.read("jax_enable_x64") and samples.dtype != jnp.float64:
+        # optimistix's Levenberg-Marquardt mixes a float64 step size into a lower-precision problem when
+        # x64 is on (a dtype mismatch inside lineax); fit in float64 and hand back the caller's dtype.
+        samples, reference = samples.astype(jnp.float64), reference.astype(jnp.float64)
+    concrete = not _is_traced(samples, mask, reference_field)
+    if concrete and throw:
+        _check_concrete(np.asarray(samples), np.asarray(mask), reference_field)
+    fit = _fit_jit(
+        samples,
+        mask,
+        reference,
+        has_reference=has_reference,
+        max_steps=max_steps,
+        rtol=default_tol if rtol is None else rtol,
+        atol=default_tol if atol is None else atol,
+        min_thickness=min_thickness,
+    )
+    if output_dtype != samples.dtype:
+        fit = jax.tree.map(lambda x: x.astype(output_dtype) if jnp.issubdtype(x.dtype, jnp.floating) else x, fit)
+    if concrete and throw and not bool(fit.ok):
+        message = f"fit_ellipsoid: {FitResult[fit.result]}"
+        if fit.result == FitResult.degenerate_geometry:
+            raise ValueError(f"{message} (thickness {float(fit.thickness):.3g} < min_thickness {min_thickness})")
+        raise RuntimeError(f"{message} ({int(fit.num_steps)} steps)")
+    return fit
