@@ -104,9 +104,7 @@ def test_noise_free_fit_is_exact_up_to_the_rotation_gauge():
     assert np.linalg.det(rotation) > 0
     # With the rotation gauge matched, the calibration inverts the error model exactly.
     field = FIELD_UT * unit_directions(jr.PRNGKey(3), 50)
-    np.testing.assert_allclose(
-        fit.correct(errors.distort(field)), field @ rotation.T, atol=1e-8
-    )
+    np.testing.assert_allclose(fit.correct(errors.distort(field)), field @ rotation.T, atol=1e-8)
     np.testing.assert_allclose(undistort(errors.distort(field), errors.D, errors.b), field, atol=1e-10)
 
 
@@ -261,7 +259,11 @@ def test_float32_without_x64():
         """
     )
     out = subprocess.run(
-        [sys.executable, "-c", script], capture_output=True, text=True, check=True, env={"JAX_PLATFORMS": "cpu"}
+        [sys.executable, "-c", script],
+        capture_output=True,
+        text=True,
+        check=True,
+        env={"JAX_PLATFORMS": "cpu"},
     )
     values = np.array(eval(out.stdout.strip().splitlines()[-1]))
     b32, A32, b_std = values[:3], values[3:12].reshape(3, 3), values[12:]

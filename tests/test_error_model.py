@@ -31,9 +31,9 @@ def test_combined_model_equals_the_five_terms_applied_in_order():
     field = 48.0 * jr.normal(jr.PRNGKey(2), (20, 3))
     K1 = np.diag(np.asarray(errors.scale_factors))
     K2, K3 = np.asarray(errors.non_orthogonality), np.asarray(errors.soft_iron)
-    step_by_step = (K1 @ K2 @ (K3 @ np.asarray(field).T + np.asarray(errors.hard_iron_uT)[:, None])).T + np.asarray(
-        errors.sensor_bias_uT
-    )
+    step_by_step = (
+        K1 @ K2 @ (K3 @ np.asarray(field).T + np.asarray(errors.hard_iron_uT)[:, None])
+    ).T + np.asarray(errors.sensor_bias_uT)
     np.testing.assert_allclose(errors.distort(field), step_by_step, atol=ATOL_UT)
     np.testing.assert_allclose(errors.D, K1 @ K2 @ K3, atol=1e-14)
 

@@ -179,7 +179,9 @@ def _algebraic_start(u: Array, weights: Array) -> Array:
     centre = -jnp.linalg.solve(quadric + eps * jnp.eye(3, dtype=u.dtype), linear)
     level = 1.0 + centre @ quadric @ centre
     eigenvalues, eigenvectors = jnp.linalg.eigh(quadric / level)
-    is_ellipsoid = jnp.all(eigenvalues > 0) & jnp.all(jnp.isfinite(eigenvalues)) & jnp.all(jnp.isfinite(centre))
+    is_ellipsoid = (
+        jnp.all(eigenvalues > 0) & jnp.all(jnp.isfinite(eigenvalues)) & jnp.all(jnp.isfinite(centre))
+    )
     root = jnp.sqrt(jnp.where(is_ellipsoid, eigenvalues, 1.0))
     shape = (eigenvectors * root[None, :]) @ eigenvectors.T
     start = jnp.concatenate([centre, _entries(shape)])
@@ -348,7 +350,7 @@ def _check_concrete(samples: np.ndarray, mask: np.ndarray, reference_field) -> N
 def fit_ellipsoid(
     samples: Float[ArrayLike, "T 3"],
     *,
-    mask: Bool[ArrayLike, "T"] | None = None,
+    mask: Bool[ArrayLike, " T"] | None = None,
     reference_field: Float[ArrayLike, ""] | None = None,
     max_steps: int = 100,
     rtol: float | None = None,
@@ -397,7 +399,9 @@ def fit_ellipsoid(
     num_rows = samples.shape[0]
     mask = jnp.ones(num_rows, bool) if mask is None else jnp.asarray(mask)
     if mask.shape != (num_rows,):
-        raise ValueError(f"fit_ellipsoid: mask must have shape ({num_rows},) like samples' rows, got {mask.shape}")
+        raise ValueError(
+            f"fit_ellipsoid: mask must have shape ({num_rows},) like samples' rows, got {mask.shape}"
+        )
     mask = mask.astype(bool)
     has_reference = reference_field is not None
     reference = jnp.asarray(1.0 if reference_field is None else reference_field, samples.dtype)
@@ -423,10 +427,14 @@ def fit_ellipsoid(
         min_thickness=min_thickness,
     )
     if output_dtype != samples.dtype:
-        fit = jax.tree.map(lambda x: x.astype(output_dtype) if jnp.issubdtype(x.dtype, jnp.floating) else x, fit)
+        fit = jax.tree.map(
+            lambda x: x.astype(output_dtype) if jnp.issubdtype(x.dtype, jnp.floating) else x, fit
+        )
     if concrete and throw and not bool(fit.ok):
         message = f"fit_ellipsoid: {FitResult[fit.result]}"
         if fit.result == FitResult.degenerate_geometry:
-            raise ValueError(f"{message} (thickness {float(fit.thickness):.3g} < min_thickness {min_thickness})")
+            raise ValueError(
+                f"{message} (thickness {float(fit.thickness):.3g} < min_thickness {min_thickness})"
+            )
         raise RuntimeError(f"{message} ({int(fit.num_steps)} steps)")
     return fit

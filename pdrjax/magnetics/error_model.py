@@ -192,7 +192,9 @@ def sample_errors(*, key: Array, ranges: ErrorRanges | None = None, dtype=None) 
 
     scale_factors = 1.0 + symmetric_uniform(k_scale, (3,), ranges.scale_factor)
     K2 = non_orthogonality_matrix(symmetric_uniform(k_orth, (3,), ranges.non_orthogonality_rad))
-    off_diagonal = symmetric_uniform(k_coup, (3, 3), ranges.soft_iron_coupling) * (1.0 - jnp.eye(3, dtype=dtype))
+    off_diagonal = symmetric_uniform(k_coup, (3, 3), ranges.soft_iron_coupling) * (
+        1.0 - jnp.eye(3, dtype=dtype)
+    )
     K3 = jnp.diag(1.0 + symmetric_uniform(k_diag, (3,), ranges.soft_iron_diagonal)) + off_diagonal
     direction = jr.normal(k_dir, (3,), dtype)
     direction = direction / jnp.linalg.norm(direction)
@@ -201,4 +203,3 @@ def sample_errors(*, key: Array, ranges: ErrorRanges | None = None, dtype=None) 
     hard_iron = magnitude * direction
     sensor_bias = symmetric_uniform(k_bias, (3,), ranges.sensor_bias_uT)
     return MagneticErrors(sensor_bias, scale_factors, K2, K3, hard_iron)
-
