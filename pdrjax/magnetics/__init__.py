@@ -1,4 +1,5 @@
-"""Magnetometer error model (paper Eq. 1–10) and initial calibration by ellipsoid fitting."""
+"""Magnetometer error model (Eq. 1–10), initial calibration by ellipsoid fitting, online residual-bias UKF
+(Eq. 11–24)."""
 
 from pdrjax.magnetics.ellipsoid import NUM_PARAMETERS as NUM_PARAMETERS
 from pdrjax.magnetics.ellipsoid import EllipsoidFit as EllipsoidFit
@@ -10,9 +11,13 @@ from pdrjax.magnetics.error_model import distort as distort
 from pdrjax.magnetics.error_model import non_orthogonality_matrix as non_orthogonality_matrix
 from pdrjax.magnetics.error_model import sample_errors as sample_errors
 from pdrjax.magnetics.error_model import undistort as undistort
+from pdrjax.magnetics.online import BiasTrack as BiasTrack
+from pdrjax.magnetics.online import residual_bias_model as residual_bias_model
+from pdrjax.magnetics.online import track_residual_bias as track_residual_bias
 
 __all__ = [
     "NUM_PARAMETERS",
+    "BiasTrack",
     "EllipsoidFit",
     "ErrorRanges",
     "FitResult",
@@ -20,6 +25,8 @@ __all__ = [
     "distort",
     "fit_ellipsoid",
     "non_orthogonality_matrix",
+    "residual_bias_model",
     "sample_errors",
+    "track_residual_bias",
     "undistort",
 ]

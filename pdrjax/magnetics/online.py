@@ -1,0 +1,293 @@
+"""Online calibration: tracking the slowly varying residual magnetometer bias with a UKF (paper Eq. 11–24).
+
+After the initial (ellipsoid) calibration the corrected field ``M = B'`` still carries a residual bias
+``w`` that changes as the environment does. The paper models it as a random walk observed through the
+known field strength ``F``:
+
+    w_k = w_{k−1} + ρ_k,                ρ_k ~ N(0, σ_ρ² I)          (Eq. 11–12)
+    y_k = |M_k − w_k|² + v_k = F²,      v_k ~ N(0, R)               ("squared", the paper's form)
+
+and corrects ``B'' = B' − ŵ_k`` (Eq. 24). The unsquared form ``y_k = |M_k − w_k| = F`` (``"magnitude"``)
+is offered too: its noise is the magnetometer's own, ``R = σ_m²``, instead of ``R ≈ (2 F σ_m)²``, so one
+noise level serves every field strength. (The squared form's measurement has mean ``F² + 3 σ_m²``; the
+``3 σ_m²`` shift is below 0.1 % of ``F²`` for σ_m < 1 µT and, as in the paper, is not modelled.)
+
+Observability. Only the field magnitude is measured: one scalar per sample for a 3-vector. A bias
+component becomes observable through the variation of the measurement direction ``(M − w)/|M − w|`` over
+time. A waist-mounted walker mostly turns about the vertical, so the horizontal field direction sweeps
+around while the vertical component of the field stays nearly constant in the body frame. The horizontal
+components of ``w`` are then seen through a rotating direction, whereas ``w_z`` is seen only through the
+constant offset ``2 B_z w_z`` of the squared magnitude: it is estimated, but any error in the reference
+field strength (or a residual scale error of the initial calibration) is absorbed by ``w_z`` alone, and
+while walking straight (no yaw change) only the component along the field is observed at all.
+`tests/test_online.py` measures the posterior standard deviations on a yaw-only motion.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, ArrayLike, Bool, Float, Int
+
+from pdrjax.filters import DEFAULT_SCHEME, AdditiveNoiseModel, SigmaPointScheme, ukf_filter
+
+__all__ = ["BiasTrack", "residual_bias_model", "track_residual_bias"]
+
+Residual = Literal["squared", "magnitude"]
+
+DEFAULT_MEASUREMENT_STD_UT = 0.7
+"""Magnetometer noise σ_m: the ellipsoid-fit residual RMS of the vendored Nexus 5 calibration recordings
+(0.67–0.70 µT, `tests/test_ellipsoid.py` data)."""
+DEFAULT_PROCESS_STD_UT = 0.01
+"""Random-walk step σ_ρ per sample: 0.07 µT/√s at 50 Hz, about 0.7 µT over 100 s."""
+DEFAULT_INITIAL_STD_UT = 5.0
+"""Prior σ of each bias component: a residual of a few µT after the initial calibration."""
+
+
+def _squared_magnitude(bias: Array, field: Array) -> Array:
+    residual = field - bias
+    return jnp.sum(residual * residual, keepdims=True)
+
+
+def _magnitude(bias: Array, field: Array) -> Array:
+    return jnp.sqrt(_squared_magnitude(bias, field))
+
+
+def residual_bias_model(
+    *,
+    residual: Residual = "squared",
+    reference_field: Float[ArrayLike, ""],
+    process_std_uT: Float[ArrayLike, ""] = DEFAULT_PROCESS_STD_UT,
+    measurement_std_uT: Float[ArrayLike, ""] = DEFAULT_MEASUREMENT_STD_UT,
+    dtype=None,
+) -> tuple[AdditiveNoiseModel, Array]:
+    """The paper's residual-bias state-space model (Eq. 11–12) and its constant observation.
+
+    The one definition of the model; the generic filter (`track_residual_bias`) and any specialised
+    implementation use it.
+
+    Args:
+        residual: ``"squared"`` (``|M − w|²`` against ``F²``, the paper) or ``"magnitude"``
+            (``|M − w|`` against ``F``).
+        reference_field: field strength ``F``, µT.
+        process_std_uT: random-walk step σ_ρ per sample, µT.
+        measurement_std_uT: magnetometer noise σ_m, µT; the squared form's ``R = (2 F σ_m)² + 6 σ_m⁴``
+            (the variance of ``|B + e|²`` for ``e ~ N(0, σ_m² I)``).
+        dtype: float dtype.
+
+    Returns:
+        ``(model, observation)``: the `AdditiveNoiseModel` whose transition is the identity and whose
+        measurement takes the corrected field sample ``M`` (µT, ``(3,)``) as its input, and the
+        observation ``y`` (``(1,)``) every sample is compared with.
+    """
+    dtype = jnp.zeros(()).dtype if dtype is None else dtype
+    field = jnp.asarray(reference_field, dtype)
+    sigma_q = jnp.asarray(process_std_uT, dtype)
+    sigma_m = jnp.asarray(measurement_std_uT, dtype)
+    if residual == "squared":
+        measurement, observation = _squared_magnitude, field**2
+        variance = (2.0 * field * sigma_m) ** 2 + 6.0 * sigma_m**4
+    elif residual == "magnitude":
+        measurement, observation, variance = _magnitude, field, sigma_m**2
+    else:
+        raise ValueError(f"residual must be 'squared' or 'magnitude', got {residual!r}")
+    model = AdditiveNoiseModel(
+        transition=_identity,
+        measurement=measurement,
+        process_cov=sigma_q**2 * jnp.eye(3, dtype=dtype),
+        measurement_cov=jnp.reshape(variance, (1, 1)),
+    )
+    return model, jnp.reshape(observation, (1,))
+
+
+def _identity(bias: Array, field: Array) -> Array:
+    del field
+    return bias
+
+
+class BiasTrack(eqx.Module):
+    """Output of `track_residual_bias`, time first.
+
+    Attributes:
+        bias_uT: filtered residual bias ``ŵ_k``, ``(T, 3)``, µT.
+        bias_cov: its covariance, ``(T, 3, 3)``, µT².
+        corrected_uT: ``B'' = B' − ŵ_k`` (Eq. 24), ``(T, 3)``, µT.
+        nis: normalised innovation squared per sample, ``(T,)`` (χ²(1) when the model is right).
+        used: ``(T,)`` True where the sample updated the bias.
+        gated: ``(T,)`` True where the innovation gate rejected the sample.
+        repaired: ``(T,)`` True where a covariance needed a numerical repair.
+        num_gated: number of gated samples, ``()``.
+        log_likelihood: total log-likelihood of the used samples, ``()``.
+    """
+
+    bias_uT: Float[Array, "T 3"]
+    bias_cov: Float[Array, "T 3 3"]
+    corrected_uT: Float[Array, "T 3"]
+    nis: Float[Array, " T"]
+    used: Bool[Array, " T"]
+    gated: Bool[Array, " T"]
+    repaired: Bool[Array, " T"]
+    num_gated: Int[Array, ""]
+    log_likelihood: Float[Array, ""]
+
+    @property
+    def bias_std_uT(self) -> Float[Array, "T 3"]:
+        """Posterior standard deviation of each bias component, µT."""
+        return jnp.sqrt(jnp.diagonal(self.bias_cov, axis1=-2, axis2=-1))
+
+
+def _track(
+    corrected_mag: Array,
+    mask: Array,
+    reference_field: Array,
+    process_std_uT: Array,
+    measurement_std_uT: Array,
+    initial_std_uT: Array,
+    initial_bias_uT: Array,
+    gate: Array | None,
+    *,
+    residual: Residual,
+    scheme: SigmaPointScheme,
+    redraw: bool,
+) -> BiasTrack:
+    dtype = corrected_mag.dtype
+    model, observation = residual_bias_model(
+        residual=residual,
+        reference_field=reference_field,
+        process_std_uT=process_std_uT,
+        measurement_std_uT=measurement_std_uT,
+        dtype=dtype,
+    )
+    num_steps = corrected_mag.shape[0]
+    observations = jnp.broadcast_to(observation[None, :], (num_steps, 1))
+    finite = jnp.all(jnp.isfinite(corrected_mag), axis=-1)
+    # A non-finite sample is skipped, and replaced so that it cannot reach the sigma points.
+    safe_mag = jnp.where(finite[:, None], corrected_mag, 0.0)
+    result = ukf_filter(
+        model,
+        initial_bias_uT,
+        initial_std_uT**2 * jnp.eye(3, dtype=dtype),
+        observations,
+        safe_mag,
+        mask=mask & finite,
+        scheme=scheme,
+        redraw=redraw,
+        gate=gate,
+    )
+    return BiasTrack(
+        bias_uT=result.means,
+        bias_cov=result.covs,
+        corrected_uT=corrected_mag - result.means,
+        nis=result.nis,
+        used=result.used,
+        gated=result.gated,
+        repaired=result.repaired,
+        num_gated=jnp.sum(result.gated.astype(jnp.int32)),
+        log_likelihood=result.log_likelihood,
+    )
+
+
+_track_jit = eqx.filter_jit(_track)
+
+
+def _is_traced(*values) -> bool:
+    return any(isinstance(v, jax.core.Tracer) for v in values)
+
+
+def track_residual_bias(
+    corrected_mag: Float[ArrayLike, "T 3"],
+    *,
+    reference_field: Float[ArrayLike, ""],
+    process_std_uT: Float[ArrayLike, ""] = DEFAULT_PROCESS_STD_UT,
+    measurement_std_uT: Float[ArrayLike, ""] = DEFAULT_MEASUREMENT_STD_UT,
+    initial_std_uT: Float[ArrayLike, ""] = DEFAULT_INITIAL_STD_UT,
+    initial_bias_uT: Float[ArrayLike, "3"] | None = None,
+    mask: Bool[ArrayLike, " T"] | None = None,
+    residual: Residual = "squared",
+    gate_probability: float | None = None,
+    scheme: SigmaPointScheme = DEFAULT_SCHEME,
+    redraw: bool = True,
+) -> BiasTrack:
+    """Track the residual bias of an initially calibrated magnetometer (paper Eq. 11–24).
+
+    Jit-compiled; every noise level is a traced array, so a sweep over them never recompiles. For a batch
+    of walks use ``jax.vmap(lambda m: track_residual_bias(m, reference_field=F))``.
+
+    Args:
+        corrected_mag: initially calibrated field ``B' = A (B̂ − b)`` (Eq. 10), ``(T, 3)``, µT; non-finite
+            rows are skipped.
+        reference_field: the field strength ``F`` in µT (the ellipsoid fit's ``field`` or IGRF/WMM).
+        process_std_uT: random-walk step σ per sample, µT (`DEFAULT_PROCESS_STD_UT`); for a drift rate
+            ``r`` in µT/√s at ``fs`` Hz use ``r / sqrt(fs)``.
+        measurement_std_uT: magnetometer noise σ_m, µT (`DEFAULT_MEASUREMENT_STD_UT`).
+        initial_std_uT: prior σ of each component, µT (`DEFAULT_INITIAL_STD_UT`).
+        initial_bias_uT: prior mean, ``(3,)`` µT (default 0).
+        mask: ``(T,)`` False where a sample must not update the bias (e.g. a detected disturbance).
+        residual: ``"squared"`` (the paper's Eq. 12) or ``"magnitude"`` (better scaled).
+        gate_probability: if given (e.g. 0.999), samples whose NIS exceeds the χ²(1) quantile of this
+            probability are skipped as transient disturbances and counted in ``num_gated``.
+        scheme: sigma-point scheme (default: the paper's `JulierSigmaPoints` with κ = 0, i.e. κ = 3 − n).
+        redraw: redraw sigma points for the update (default) or reuse the propagated ones (paper Eq. 17).
+
+    Returns:
+        A `BiasTrack`.
+
+    Raises:
+        ValueError: wrong shapes, an unknown ``residual``, ``gate_probability`` outside (0, 1); on
+            concrete input also a non-positive or non-finite ``reference_field`` or noise level.
+    """
+    corrected_mag = jnp.asarray(corrected_mag)
+    if corrected_mag.ndim != 2 or corrected_mag.shape[-1] != 3:
+        raise ValueError(
+            f"track_residual_bias: corrected_mag must have shape (T, 3) (µT), got {corrected_mag.shape}; "
+            "for a batch of walks use jax.vmap"
+        )
+    if not jnp.issubdtype(corrected_mag.dtype, jnp.floating):
+        corrected_mag = corrected_mag.astype(jnp.zeros(()).dtype)
+    dtype = corrected_mag.dtype
+    num_steps = corrected_mag.shape[0]
+    if residual not in ("squared", "magnitude"):
+        raise ValueError(f"track_residual_bias: residual must be 'squared' or 'magnitude', got {residual!r}")
+    mask = jnp.ones(num_steps, bool) if mask is None else jnp.asarray(mask)
+    if mask.shape != (num_steps,):
+        raise ValueError(f"track_residual_bias: mask must have shape ({num_steps},), got {mask.shape}")
+    initial_bias = jnp.zeros(3, dtype) if initial_bias_uT is None else jnp.asarray(initial_bias_uT, dtype)
+    if initial_bias.shape != (3,):
+        raise ValueError(
+            f"track_residual_bias: initial_bias_uT must have shape (3,), got {initial_bias.shape}"
+        )
+    scalars = {
+        "reference_field": reference_field,
+        "process_std_uT": process_std_uT,
+        "measurement_std_uT": measurement_std_uT,
+        "initial_std_uT": initial_std_uT,
+    }
+    for name, value in scalars.items():
+        if jnp.shape(value) != ():
+            raise ValueError(f"track_residual_bias: {name} must be a scalar, got shape {jnp.shape(value)}")
+        if not _is_traced(value):
+            v = float(np.asarray(value))
+            if not np.isfinite(v) or v < 0 or (v == 0 and name in ("reference_field", "measurement_std_uT")):
+                raise ValueError(f"track_residual_bias: {name} must be finite and positive, got {v}")
+    gate = None
+    if gate_probability is not None:
+        if not 0.0 < gate_probability < 1.0:
+            raise ValueError(
+                f"track_residual_bias: gate_probability must lie in (0, 1), got {gate_probability}"
+            )
+        # χ²(1) quantile: the square of the standard normal quantile of (1 + p) / 2.
+        gate = jnp.asarray(jax.scipy.special.ndtri((1.0 + gate_probability) / 2.0) ** 2, dtype)
+    return _track_jit(
+        corrected_mag,
+        mask.astype(bool),
+        *(jnp.asarray(v, dtype) for v in scalars.values()),
+        initial_bias,
+        gate,
+        residual=residual,
+        scheme=scheme,
+        redraw=redraw,
+    )
