@@ -21,6 +21,15 @@ constant offset ``2 B_z w_z`` of the squared magnitude: it is estimated, but any
 field strength (or a residual scale error of the initial calibration) is absorbed by ``w_z`` alone, and
 while walking straight (no yaw change) only the component along the field is observed at all.
 `tests/test_online.py` measures the posterior standard deviations on a yaw-only motion.
+
+Consistency. With the noise model right and a prior σ₀ = 1 µT, the NEES of ŵ over a Monte Carlo of
+drifting biases stays inside its χ² bounds (`tests/test_online.py`). With a wide prior (σ₀ = 5 µT, the
+default) the filter is overconfident while it converges: the error across the field direction, e_⊥,
+adds ``|e_⊥|²`` (≈ 50 µT², as large as the noise ``2 F σ_m``) to every squared-magnitude measurement of
+the same walk, a persistent error the filter takes for independent noise. Measured over 200 tumbling
+walks (σ_m = 0.5 µT, σ_ρ = 0.02 µT/sample): mean NEES 11 at sample 10, 22 at sample 50, 4.5 at 200 and
+≈ 3 (consistent) from sample 400 on; the unsquared residual behaves the same. The estimate itself
+converges; only its covariance is too small during the first seconds.
 """
 
 from __future__ import annotations
