@@ -7,6 +7,7 @@ import pytest
 import scipy.stats
 
 from pdrjax import geometry
+from pdrjax.filters import CubatureSigmaPoints, MerweSigmaPoints
 from pdrjax.magnetics import online as online_module
 from pdrjax.magnetics import track_residual_bias
 
@@ -211,6 +212,54 @@ def test_yaw_only_observability():
     assert eigenvalues[1] > 100 * eigenvalues[0]
 
 
+@pytest.mark.parametrize(
+    "options",
+    [
+        {},
+        {"residual": "magnitude"},
+        {"redraw": False},
+        {"scheme": MerweSigmaPoints(alpha=0.7, beta=2.0, kappa=0.5)},
+        {"scheme": CubatureSigmaPoints()},
+        {"gate_probability": 0.999},
+    ],
+    ids=["paper", "magnitude", "reuse-points", "merwe", "cubature", "gated"],
+)
+def test_closed_form_path_equals_the_generic_filter(options):
+    """The specialised elementwise path and `pdrjax.filters.ukf_filter` run the same model."""
+    samples = tumbling_field(jr.PRNGKey(14), 1200) + jnp.array([[5.0, -3.0, 2.0]])
+    samples = samples + NOISE_UT * jr.normal(jr.PRNGKey(15), samples.shape)
+    samples = samples.at[600:650].add(jnp.array([[25.0, 0.0, -15.0]]))
+    mask = jnp.arange(1200) % 5 != 0
+    fast = track_residual_bias(samples, reference_field=FIELD_UT, mask=mask, **options)
+    generic = track_residual_bias(
+        samples, reference_field=FIELD_UT, mask=mask, implementation="generic", **options
+    )
+    # float64 round-off through 1200 recursive updates: both paths sum the same terms in other orders.
+    np.testing.assert_allclose(fast.bias_uT, generic.bias_uT, atol=1e-10)
+    np.testing.assert_allclose(fast.bias_cov, generic.bias_cov, atol=1e-10)
+    np.testing.assert_allclose(fast.nis, generic.nis, rtol=1e-8, atol=1e-10)
+    np.testing.assert_allclose(fast.log_likelihood, generic.log_likelihood, rtol=1e-12)
+    for flag in ["used", "gated", "repaired"]:
+        np.testing.assert_array_equal(getattr(fast, flag), getattr(generic, flag))
+
+
+def test_closed_form_gradient_equals_generic_gradient():
+    samples = tumbling_field(jr.PRNGKey(16), 300) + 1.0
+    samples = samples + NOISE_UT * jr.normal(jr.PRNGKey(17), samples.shape)
+
+    def log_likelihood(log_r, implementation):
+        return track_residual_bias(
+            samples,
+            reference_field=FIELD_UT,
+            measurement_std_uT=jnp.exp(log_r),
+            implementation=implementation,
+        ).log_likelihood
+
+    fast = jax.grad(log_likelihood)(jnp.log(0.5), "closed_form")
+    generic = jax.grad(log_likelihood)(jnp.log(0.5), "generic")
+    np.testing.assert_allclose(fast, generic, rtol=1e-9)
+
+
 def test_float32():
     samples = (tumbling_field(jr.PRNGKey(13), 500) + 2.0).astype(jnp.float32)
     track = track_residual_bias(samples, reference_field=FIELD_UT)
@@ -232,6 +281,7 @@ def test_float32():
         (dict(mask=jnp.ones(3, bool)), "mask must have shape"),
         (dict(initial_bias_uT=jnp.ones(2)), "initial_bias_uT must have shape"),
         (dict(gate_probability=1.5), "gate_probability"),
+        (dict(implementation="fast"), "implementation must be"),
     ],
 )
 def test_bad_input_raises(kwargs, message):

@@ -42,11 +42,12 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
-from pdrjax.filters import DEFAULT_SCHEME, AdditiveNoiseModel, SigmaPointScheme, ukf_filter
+from pdrjax.filters import DEFAULT_SCHEME, AdditiveNoiseModel, FilterResult, SigmaPointScheme, ukf_filter
 
 __all__ = ["BiasTrack", "residual_bias_model", "track_residual_bias"]
 
 Residual = Literal["squared", "magnitude"]
+Implementation = Literal["closed_form", "generic"]
 
 DEFAULT_MEASUREMENT_STD_UT = 0.7
 """Magnetometer noise σ_m: the ellipsoid-fit residual RMS of the vendored Nexus 5 calibration recordings
@@ -149,6 +150,137 @@ class BiasTrack(eqx.Module):
         return jnp.sqrt(jnp.diagonal(self.bias_cov, axis1=-2, axis2=-1))
 
 
+# ---------------------------------------------------------------------------------------------------------
+# closed-form path: the same filter written out for the 3-state, scalar-measurement case
+
+
+_PACKED_ROWS = (0, 1, 2, 0, 0, 1)
+_PACKED_COLS = (0, 1, 2, 1, 2, 2)
+
+
+def _unpack(packed: Array) -> Array:
+    """(..., 6) entries (xx, yy, zz, xy, xz, yz) -> symmetric (..., 3, 3)."""
+    xx, yy, zz, xy, xz, yz = jnp.unstack(packed, axis=-1)
+    return jnp.stack(
+        [jnp.stack([xx, xy, xz], -1), jnp.stack([xy, yy, yz], -1), jnp.stack([xz, yz, zz], -1)], -2
+    )
+
+
+def _cholesky3(p00, p11, p22, p01, p02, p12):
+    """Closed-form lower Cholesky factor of a 3x3 covariance given by its scalar entries.
+
+    Returns ``(l00, l10, l11, l20, l21, l22, repaired)``. A pivot at or below ``3 ε max(diag)`` is clamped
+    to that floor and flagged (the generic path clips eigenvalues instead; both flag the step).
+    """
+    floor = 3 * jnp.finfo(p00.dtype).eps * jnp.maximum(jnp.maximum(p00, p11), p22)
+
+    def pivot(d):
+        ok = d > floor
+        return jnp.sqrt(jnp.where(ok, d, floor)), ok
+
+    l00, ok0 = pivot(p00)
+    l10, l20 = p01 / l00, p02 / l00
+    l11, ok1 = pivot(p11 - l10 * l10)
+    l21 = (p12 - l20 * l10) / l11
+    l22, ok2 = pivot(p22 - l20 * l20 - l21 * l21)
+    return l00, l10, l11, l20, l21, l22, ~(ok0 & ok1 & ok2)
+
+
+def _closed_form_filter(
+    model: AdditiveNoiseModel,
+    observation: Array,
+    initial_mean: Array,
+    initial_cov: Array,
+    samples: Array,
+    mask: Array,
+    gate: Array | None,
+    scheme: SigmaPointScheme,
+    redraw: bool,
+) -> FilterResult:
+    """`ukf_filter` for the residual-bias model, written out on scalar components.
+
+    The transition is the identity, so the prediction is exactly ``P⁻ = P + Q``; the update passes the
+    scheme's sigma points through the model's own measurement function. The state is carried as nine
+    scalars (3 mean, 6 covariance entries) and the samples as three component series, so that under
+    ``jax.vmap`` every quantity is a contiguous batch vector and each step is a handful of elementwise
+    operations that XLA vectorises: no 3x3 matrix products, no strided access. Results equal
+    `ukf_filter`'s to round-off (`tests/test_online.py`).
+    """
+    dtype = samples.dtype
+    offsets = scheme.offsets(3, dtype)
+    wm, wc = scheme.weights(3, dtype)
+    num_points = offsets.shape[0]
+    q = model.process_cov[0, 0]  # the model's Q is σ² I
+    r = model.measurement_cov[0, 0]
+    y = observation[0]
+    log_2pi = jnp.log(jnp.asarray(2 * jnp.pi, dtype))
+
+    def step(carry, per_step):
+        w0, w1, w2, p00, p11, p22, p01, p02, p12 = carry
+        m0, m1, m2, observed = per_step
+        prior = (p00 + q, p11 + q, p22 + q, p01, p02, p12)
+        # Redrawn points come from the prior; reused ones from the previous posterior (f is the identity).
+        l00, l10, l11, l20, l21, l22, repaired = _cholesky3(
+            *(prior if redraw else (p00, p11, p22, p01, p02, p12))
+        )
+        field = jnp.stack([m0, m1, m2])
+        deviations, heights = [], []
+        for j in range(num_points):
+            x0, x1, x2 = offsets[j, 0], offsets[j, 1], offsets[j, 2]
+            d = (l00 * x0, l10 * x0 + l11 * x1, l20 * x0 + l21 * x1 + l22 * x2)
+            deviations.append(d)
+            heights.append(model.measurement(jnp.stack([w0 + d[0], w1 + d[1], w2 + d[2]]), field)[0])
+        predicted = sum(wm[j] * heights[j] for j in range(num_points))
+        dy = [heights[j] - predicted for j in range(num_points)]
+        innovation_var = sum(wc[j] * dy[j] * dy[j] for j in range(num_points)) + r
+        k0, k1, k2 = (
+            sum(wc[j] * dy[j] * deviations[j][i] for j in range(num_points)) / innovation_var
+            for i in range(3)
+        )
+        observed = observed & jnp.isfinite(m0) & jnp.isfinite(m1) & jnp.isfinite(m2)
+        innovation = jnp.where(observed, y, predicted) - predicted
+        nis = innovation * innovation / innovation_var
+        gated = observed & (False if gate is None else nis > gate)
+        used = observed & ~gated
+        step_gain = jnp.where(used, innovation, 0.0)
+        shrink = jnp.where(used, innovation_var, 0.0)
+        posterior = (
+            w0 + k0 * step_gain,
+            w1 + k1 * step_gain,
+            w2 + k2 * step_gain,
+            prior[0] - shrink * k0 * k0,
+            prior[1] - shrink * k1 * k1,
+            prior[2] - shrink * k2 * k2,
+            prior[3] - shrink * k0 * k1,
+            prior[4] - shrink * k0 * k2,
+            prior[5] - shrink * k1 * k2,
+        )
+        log_likelihood = jnp.where(used, -0.5 * (nis + jnp.log(innovation_var) + log_2pi), 0.0)
+        repaired = repaired | ~(innovation_var > 0)
+        outputs = (posterior, prior, innovation, innovation_var, nis, log_likelihood, used, gated, repaired)
+        return posterior, outputs
+
+    initial = (*initial_mean, *(initial_cov[i, j] for i, j in zip(_PACKED_ROWS, _PACKED_COLS, strict=True)))
+    per_step = (samples[:, 0], samples[:, 1], samples[:, 2], mask)
+    _, (posterior, prior, innovation, innovation_var, nis, log_likelihood, used, gated, repaired) = (
+        jax.lax.scan(step, initial, per_step)
+    )
+    means = jnp.stack(posterior[:3], axis=-1)
+    return FilterResult(
+        means=means,
+        covs=_unpack(jnp.stack(posterior[3:], axis=-1)),
+        predicted_means=jnp.concatenate([initial_mean[None, :], means[:-1]]),
+        predicted_covs=_unpack(jnp.stack(prior, axis=-1)),
+        innovations=innovation[:, None],
+        innovation_covs=innovation_var[:, None, None],
+        nis=nis,
+        log_likelihood=jnp.sum(log_likelihood),
+        used=used,
+        gated=gated,
+        repaired=repaired,
+    )
+
+
 def _track(
     corrected_mag: Array,
     mask: Array,
@@ -162,6 +294,7 @@ def _track(
     residual: Residual,
     scheme: SigmaPointScheme,
     redraw: bool,
+    implementation: Implementation,
 ) -> BiasTrack:
     dtype = corrected_mag.dtype
     model, observation = residual_bias_model(
@@ -176,17 +309,23 @@ def _track(
     finite = jnp.all(jnp.isfinite(corrected_mag), axis=-1)
     # A non-finite sample is skipped, and replaced so that it cannot reach the sigma points.
     safe_mag = jnp.where(finite[:, None], corrected_mag, 0.0)
-    result = ukf_filter(
-        model,
-        initial_bias_uT,
-        initial_std_uT**2 * jnp.eye(3, dtype=dtype),
-        observations,
-        safe_mag,
-        mask=mask & finite,
-        scheme=scheme,
-        redraw=redraw,
-        gate=gate,
-    )
+    initial_cov = initial_std_uT**2 * jnp.eye(3, dtype=dtype)
+    if implementation == "closed_form":
+        result = _closed_form_filter(
+            model, observation, initial_bias_uT, initial_cov, safe_mag, mask & finite, gate, scheme, redraw
+        )
+    else:
+        result = ukf_filter(
+            model,
+            initial_bias_uT,
+            initial_cov,
+            observations,
+            safe_mag,
+            mask=mask & finite,
+            scheme=scheme,
+            redraw=redraw,
+            gate=gate,
+        )
     return BiasTrack(
         bias_uT=result.means,
         bias_cov=result.covs,
@@ -220,6 +359,7 @@ def track_residual_bias(
     gate_probability: float | None = None,
     scheme: SigmaPointScheme = DEFAULT_SCHEME,
     redraw: bool = True,
+    implementation: Implementation = "closed_form",
 ) -> BiasTrack:
     """Track the residual bias of an initially calibrated magnetometer (paper Eq. 11–24).
 
@@ -241,6 +381,9 @@ def track_residual_bias(
             probability are skipped as transient disturbances and counted in ``num_gated``.
         scheme: sigma-point scheme (default: the paper's `JulierSigmaPoints` with κ = 0, i.e. κ = 3 − n).
         redraw: redraw sigma points for the update (default) or reuse the propagated ones (paper Eq. 17).
+        implementation: ``"closed_form"`` (default: the filter written out elementwise for this 3-state
+            model, fast under vmap) or ``"generic"`` (`pdrjax.filters.ukf_filter`); both use the model
+            of `residual_bias_model` and agree to round-off.
 
     Returns:
         A `BiasTrack`.
@@ -259,6 +402,10 @@ def track_residual_bias(
         corrected_mag = corrected_mag.astype(jnp.zeros(()).dtype)
     dtype = corrected_mag.dtype
     num_steps = corrected_mag.shape[0]
+    if implementation not in ("closed_form", "generic"):
+        raise ValueError(
+            f"track_residual_bias: implementation must be 'closed_form' or 'generic', got {implementation!r}"
+        )
     if residual not in ("squared", "magnitude"):
         raise ValueError(f"track_residual_bias: residual must be 'squared' or 'magnitude', got {residual!r}")
     mask = jnp.ones(num_steps, bool) if mask is None else jnp.asarray(mask)
@@ -299,4 +446,5 @@ def track_residual_bias(
         residual=residual,
         scheme=scheme,
         redraw=redraw,
+        implementation=implementation,
     )
