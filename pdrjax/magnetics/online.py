@@ -263,7 +263,8 @@ def _closed_form_filter(
     initial = (*initial_mean, *(initial_cov[i, j] for i, j in zip(_PACKED_ROWS, _PACKED_COLS, strict=True)))
     per_step = (samples[:, 0], samples[:, 1], samples[:, 2], mask)
     _, (posterior, prior, innovation, innovation_var, nis, log_likelihood, used, gated, repaired) = (
-        jax.lax.scan(step, initial, per_step)
+        # Two steps per loop iteration let XLA fuse across steps (measured 1.3x on a 2-core CPU).
+        jax.lax.scan(step, initial, per_step, unroll=2)
     )
     means = jnp.stack(posterior[:3], axis=-1)
     return FilterResult(

@@ -1,0 +1,252 @@
+"""Benchmark: the paper's 3-state residual-bias UKF over many walks.
+
+Measures filter steps per second (walks × samples / wall time) of
+
+- pdrjax ``track_residual_bias`` vmapped over walks, closed-form path (the default) and generic path
+  (`pdrjax.filters.ukf_filter`);
+- dynamax's ``unscented_kalman_filter`` vmapped over walks (a JAX UKF);
+- filterpy's ``UnscentedKalmanFilter`` (per-step Python), one walk at a time;
+
+on the same simulated data (a sensor tumbling about a wandering axis, a drifting bias, 0.5 µT noise,
+50 µT field), with the same sigma points (Julier, κ = 0) and noises, in one run. Slow baselines are timed
+on a subset of walks (and filterpy on a shorter prefix) and reported as steps/s; the agreement of every
+implementation's final bias estimate with pdrjax's (on the walks they share) is printed beside its speed.
+Compile time is reported separately from the steady-state run. The speed rows return the filtered
+means only (dynamax is asked for ``filtered_means`` alone); a second pdrjax row returns the full
+`BiasTrack` (covariances, corrected field, NIS, flags), whose writing dominates at this size.
+
+Run: ``.venv/bin/python benchmarks/bench_ukf.py`` (defaults: 2000 walks × 5000 samples, float32).
+Options: ``--walks``, ``--samples``, ``--dtype float32|float64``, ``--dynamax-walks``, ``--generic-walks``,
+``--filterpy-samples``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import time
+
+
+def parse_args():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--walks", type=int, default=2000)
+    parser.add_argument("--samples", type=int, default=5000)
+    parser.add_argument("--dtype", choices=["float32", "float64"], default="float32")
+    parser.add_argument("--generic-walks", type=int, default=200)
+    parser.add_argument("--dynamax-walks", type=int, default=200)
+    parser.add_argument("--filterpy-samples", type=int, default=2000)
+    parser.add_argument(
+        "--devices",
+        type=int,
+        default=os.cpu_count(),
+        help="host CPU devices to shard the walk axis over (one per core; 1 = a single device)",
+    )
+    return parser.parse_args()
+
+
+ARGS = parse_args()
+# One XLA host device per core: the walk axis is sharded over them (JAX's own scale-out, no job system).
+os.environ["XLA_FLAGS"] = (
+    f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count={ARGS.devices}"
+)
+import jax  # noqa: E402  (flags and x64 must be configured before JAX starts)
+
+jax.config.update("jax_enable_x64", ARGS.dtype == "float64")
+import jax.numpy as jnp  # noqa: E402
+import jax.random as jr  # noqa: E402
+import numpy as np  # noqa: E402
+
+from pdrjax import geometry  # noqa: E402
+from pdrjax.magnetics import residual_bias_model, track_residual_bias  # noqa: E402
+
+FIELD_UT, NOISE_UT, PROCESS_STD, INITIAL_STD = 50.0, 0.5, 0.01, 5.0
+
+
+def simulate(key, num_samples, dtype):
+    """Corrected-field samples of one walk (body frame) with a random-walk bias."""
+    k_rate, k_q, k_w, k_noise = jr.split(key, 4)
+    rates = jnp.cumsum(0.05 * jr.normal(k_rate, (num_samples, 3), dtype), axis=0) + jnp.array(
+        [[0.6, -0.4, 0.8]], dtype
+    )
+
+    def step(q, omega):
+        q = geometry.quat_propagate(q, omega, 0.02)
+        return q, q
+
+    _, quats = jax.lax.scan(step, geometry.random_quaternion(key=k_q).astype(dtype), rates)
+    field_nav = jnp.array([0.0, 34.7, -36.0], dtype) * (FIELD_UT / float(np.hypot(34.7, 36.0)))
+    field = geometry.quat_rotate(
+        geometry.quat_conjugate(quats), jnp.broadcast_to(field_nav, (num_samples, 3))
+    )
+    bias = 3.0 * jr.normal(k_w, (1, 3), dtype) + jnp.cumsum(
+        PROCESS_STD * jr.normal(k_w, (num_samples, 3), dtype), 0
+    )
+    return field + bias + NOISE_UT * jr.normal(k_noise, (num_samples, 3), dtype)
+
+
+def walk_sharding(num_walks):
+    """Shard the leading (walk) axis over the host devices when it divides evenly, else None."""
+    devices = jax.devices()
+    if len(devices) < 2 or num_walks % len(devices):
+        return None
+    mesh = jax.sharding.Mesh(np.array(devices), ("walks",))
+    return jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("walks"))
+
+
+def sharded_jit(fn, samples):
+    """jit(vmap(fn)) with the walk axis sharded over the devices; returns the function and its input."""
+    sharding = walk_sharding(samples.shape[0])
+    if sharding is None:
+        return jax.jit(jax.vmap(fn)), samples
+    return jax.jit(jax.vmap(fn), in_shardings=sharding, out_shardings=sharding), jax.device_put(
+        samples, sharding
+    )
+
+
+def timed(fn, *args):
+    start = time.perf_counter()
+    out = jax.block_until_ready(fn(*args))
+    return out, time.perf_counter() - start
+
+
+def bench_pdrjax(samples, implementation, means_only=False):
+    """Vmapped pdrjax filter; ``means_only`` returns just the bias track (as dynamax is asked to)."""
+
+    def run(batch):
+        track = track_residual_bias(
+            batch,
+            reference_field=FIELD_UT,
+            process_std_uT=PROCESS_STD,
+            measurement_std_uT=NOISE_UT,
+            initial_std_uT=INITIAL_STD,
+            implementation=implementation,
+        )
+        return track.bias_uT if means_only else track
+
+    fn, samples = sharded_jit(run, samples)
+    _, first = timed(fn, samples)
+    track, steady = timed(fn, samples)
+    return track, first - steady, steady
+
+
+def bench_dynamax(samples):
+    from dynamax.nonlinear_gaussian_ssm import ParamsNLGSSM, UKFHyperParams, unscented_kalman_filter
+
+    model, observation = residual_bias_model(
+        reference_field=FIELD_UT, process_std_uT=PROCESS_STD, measurement_std_uT=NOISE_UT, dtype=samples.dtype
+    )
+    num_samples = samples.shape[1]
+    emissions = jnp.broadcast_to(observation, (num_samples, 1))
+    # dynamax conditions first, then predicts: its initial state is pdrjax's after one identity prediction.
+    params = ParamsNLGSSM(
+        initial_mean=jnp.zeros(3, samples.dtype),
+        initial_covariance=INITIAL_STD**2 * jnp.eye(3, dtype=samples.dtype) + model.process_cov,
+        dynamics_function=lambda w, u: w,
+        dynamics_covariance=model.process_cov,
+        emission_function=model.measurement,
+        emission_covariance=model.measurement_cov,
+    )
+    hyper = UKFHyperParams(alpha=1.0, beta=0.0, kappa=0.0)  # = Julier's scheme with κ = 0
+
+    def run(walk):
+        return unscented_kalman_filter(
+            params, emissions, hyper, inputs=walk, output_fields=["filtered_means"]
+        ).filtered_means
+
+    fn, samples = sharded_jit(run, samples)
+    _, first = timed(fn, samples)
+    means, steady = timed(fn, samples)
+    return means, first - steady, steady
+
+
+def bench_filterpy(walk):
+    from filterpy.kalman import JulierSigmaPoints, UnscentedKalmanFilter
+
+    model, observation = residual_bias_model(
+        reference_field=FIELD_UT, process_std_uT=PROCESS_STD, measurement_std_uT=NOISE_UT, dtype=jnp.float64
+    )
+    ukf = UnscentedKalmanFilter(
+        dim_x=3,
+        dim_z=1,
+        dt=1.0,
+        fx=lambda w, dt: w,
+        hx=lambda w, m: np.array([np.sum((m - w) ** 2)]),
+        points=JulierSigmaPoints(3, kappa=0.0),
+    )
+    ukf.x, ukf.P = np.zeros(3), INITIAL_STD**2 * np.eye(3)
+    ukf.Q, ukf.R = np.asarray(model.process_cov), np.asarray(model.measurement_cov)
+    z = np.asarray(observation, np.float64)
+    start = time.perf_counter()
+    for m in np.asarray(walk, np.float64):
+        ukf.predict()
+        ukf.update(z, m=m)
+    return ukf.x.copy(), time.perf_counter() - start
+
+
+def main():
+    dtype = jnp.float32 if ARGS.dtype == "float32" else jnp.float64
+    walks, num_samples = ARGS.walks, ARGS.samples
+    print(
+        f"machine: {platform.machine()} {platform.processor() or ''}, {os.cpu_count()} cores, jax {jax.__version__}"
+    )
+    print(f"devices: {jax.devices()} (walk axis sharded over them when it divides evenly)")
+    print(f"data: {walks} walks x {num_samples} samples, {ARGS.dtype}; Julier sigma points (kappa = 0)")
+    samples = jax.block_until_ready(
+        jax.jit(jax.vmap(lambda k: simulate(k, num_samples, dtype)))(jr.split(jr.PRNGKey(0), walks))
+    )
+
+    rows = []
+    means, compile_s, steady = bench_pdrjax(samples, "closed_form", means_only=True)
+    reference = np.asarray(means[:, -1])
+    rows.append(("pdrjax closed-form (vmap)", walks, num_samples, steady, compile_s, 0.0))
+    track, compile_s, steady = bench_pdrjax(samples, "closed_form")
+    diff = float(np.max(np.abs(np.asarray(track.bias_uT[:, -1]) - reference)))
+    rows.append(("pdrjax closed-form, full BiasTrack output", walks, num_samples, steady, compile_s, diff))
+    del track
+
+    sub = min(ARGS.generic_walks, walks)
+    generic, compile_s, steady_g = bench_pdrjax(samples[:sub], "generic", means_only=True)
+    diff = float(np.max(np.abs(np.asarray(generic[:, -1]) - reference[:sub])))
+    rows.append(("pdrjax generic ukf_filter (vmap)", sub, num_samples, steady_g, compile_s, diff))
+
+    sub = min(ARGS.dynamax_walks, walks)
+    try:
+        means, compile_s, steady_d = bench_dynamax(samples[:sub])
+        diff = float(np.max(np.abs(np.asarray(means[:, -1]) - reference[:sub])))
+        rows.append(("dynamax unscented_kalman_filter (vmap)", sub, num_samples, steady_d, compile_s, diff))
+    except ImportError:
+        print("dynamax not installed: pip install dynamax (make bench installs it)")
+
+    prefix = min(ARGS.filterpy_samples, num_samples)
+    final, seconds = bench_filterpy(samples[0, :prefix])
+    short, _, _ = bench_pdrjax(samples[:1, :prefix], "closed_form")
+    diff = float(np.max(np.abs(final - np.asarray(short.bias_uT[0, -1]))))
+    rows.append(("filterpy UnscentedKalmanFilter (1 walk, Python)", 1, prefix, seconds, 0.0, diff))
+
+    print()
+    print(
+        f"{'implementation':50s} {'walks':>6s} {'samples':>8s} {'seconds':>9s} {'steps/s':>11s} "
+        f"{'compile s':>9s} {'max |dw| vs pdrjax (uT)':>24s}"
+    )
+    rates = {}
+    for name, w, t, seconds, compile_s, diff in rows:
+        rate = w * t / seconds
+        rates[name] = rate
+        print(f"{name:50s} {w:6d} {t:8d} {seconds:9.3f} {rate:11.3e} {compile_s:9.2f} {diff:24.2e}")
+    ours = rates["pdrjax closed-form (vmap)"]
+    print()
+    print(f"target >= 2e7 steps/s: {ours:.3e} -> {'met' if ours >= 2e7 else 'NOT met'}")
+    for name, factor in [
+        ("filterpy UnscentedKalmanFilter (1 walk, Python)", 2000),
+        ("dynamax unscented_kalman_filter (vmap)", 10),
+    ]:
+        if name in rates:
+            ratio = ours / rates[name]
+            print(
+                f"vs {name.split(' ')[0]}: {ratio:,.0f}x (target >= {factor}x) -> {'met' if ratio >= factor else 'NOT met'}"
+            )
+
+
+if __name__ == "__main__":
+    main()
