@@ -1,0 +1,34 @@
+"""Work-arounds for the JAX releases pdrjax runs on; applied once, when pdrjax is imported."""
+
+from __future__ import annotations
+
+import importlib.metadata
+import os
+import re
+
+
+def avoid_lapack_pool_deadlock() -> str | None:
+    """Enlarge XLA:CPU's thread pool on jaxlib 0.10.x/0.11.0, where batched LAPACK calls can deadlock.
+
+    Those releases split a batched LAPACK call (``vmap`` of eigh, inv, QR, ...) into chunks on the
+    intra-op thread pool and block until the chunks finish. The pool has one thread per core, so when as
+    many batched LAPACK calls run at once as there are cores (two, on a 2-core machine) every thread
+    waits on chunks that no thread is left to run, and the call never returns; this was observed with a
+    1000-session ``jax.vmap(fit_ellipsoid)`` on 2 cores (gdb: both pool threads in ``lapack_*_ffi`` under
+    ``ParallelBatchMap``). A larger pool (``PJRT_NPROC``, read when the CPU client starts) makes that
+    impossible and measured no slower. It only takes effect if the JAX backend has not started yet (it
+    starts lazily, at the first computation); an explicit ``PJRT_NPROC``/``NPROC`` is left alone.
+
+    Returns:
+        What was set (``"PJRT_NPROC=8"``), or None.
+    """
+    if "PJRT_NPROC" in os.environ or "NPROC" in os.environ:
+        return None
+    try:
+        version = tuple(int(part) for part in re.findall(r"\d+", importlib.metadata.version("jaxlib"))[:3])
+    except importlib.metadata.PackageNotFoundError:
+        return None
+    if not (0, 10, 0) <= version < (0, 11, 1):
+        return None
+    os.environ["PJRT_NPROC"] = str(max(8, os.cpu_count() or 1))
+    return f"PJRT_NPROC={os.environ['PJRT_NPROC']}"
