@@ -369,3 +369,19 @@ def test_jitted_call_never_raises():
     readings, _ = session(jr.PRNGKey(21))
     fit = jax.jit(fit_ellipsoid)(readings.at[0, 0].set(jnp.nan))
     assert fit.result == FitResult.nonfinite_input
+
+
+def test_analytic_jacobian_matches_forward_mode_of_the_plain_residual():
+    """The hand-written derivative of the radial residual (used by the solver) against autodiff."""
+    u = jr.normal(jr.PRNGKey(22), (50, 3))
+    weights = jr.uniform(jr.PRNGKey(23), (50,))
+    params = jnp.array([0.1, -0.2, 0.05, 1.1, 0.9, 1.05, 0.03, -0.02, 0.04])
+
+    def plain(p, u, w):
+        shape = ellipsoid_module._symmetric(p[3:])
+        return w * (jnp.linalg.norm((u - p[None, :3]) @ shape, axis=-1) - 1.0)
+
+    for argnum in range(3):
+        expected = jax.jacfwd(plain, argnums=argnum)(params, u, weights)
+        actual = jax.jacfwd(ellipsoid_module._weighted_radial, argnums=argnum)(params, u, weights)
+        np.testing.assert_allclose(actual, expected, atol=1e-13)

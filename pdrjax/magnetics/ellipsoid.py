@@ -36,7 +36,7 @@ __all__ = ["EllipsoidFit", "FitResult", "fit_ellipsoid"]
 NUM_PARAMETERS = 9
 """An ellipsoid has 9 parameters: the centre (3) and a symmetric shape matrix (6)."""
 
-_COVERAGE_CELLS = 100
+_COVERAGE_CELLS = 96
 
 # Order of the 6 free entries of a symmetric 3x3 matrix, used for parameters and covariances.
 _SYM_ROWS = (0, 1, 2, 0, 0, 1)
@@ -91,7 +91,8 @@ class EllipsoidFit(eqx.Module):
         num_samples: number of valid samples used, ``()`` int.
         eigenvalue_ratio: largest over smallest eigenvalue of ``A`` (1 = no soft iron or scale error).
         thickness: smallest over largest principal standard deviation of the raw samples (0 = planar).
-        coverage: fraction of 100 equal-area sphere cells holding at least one corrected sample direction.
+        coverage: fraction of 96 nearly equal-area sphere cells (an equiangular cubed sphere) holding at
+            least one corrected sample direction.
         num_steps: Levenberg–Marquardt iterations taken.
         result: a `FitResult`.
     """
@@ -138,9 +139,12 @@ class EllipsoidFit(eqx.Module):
 
 
 def _symmetric(entries: Array) -> Array:
-    """(6,) entries in the order (xx, yy, zz, xy, xz, yz) -> symmetric (3, 3)."""
-    matrix = jnp.zeros((3, 3), entries.dtype).at[_SYM_ROWS, _SYM_COLS].set(entries)
-    return matrix + jnp.triu(matrix, 1).T
+    """(6,) entries in the order (xx, yy, zz, xy, xz, yz) -> symmetric (3, 3).
+
+    Built by stacking (a gather-free, scatter-free form that stays cheap under vmap and jacfwd).
+    """
+    xx, yy, zz, xy, xz, yz = (entries[i] for i in range(6))
+    return jnp.stack([jnp.stack([xx, xy, xz]), jnp.stack([xy, yy, yz]), jnp.stack([xz, yz, zz])])
 
 
 def _entries(matrix: Array) -> Array:
@@ -155,11 +159,59 @@ def _safe_norm(x: Array) -> Array:
     return jnp.where(nonzero, jnp.sqrt(jnp.where(nonzero, squared, 1.0)), 0.0)
 
 
+def _apply(matrix: Array, vectors: Array) -> Array:
+    """``vectors @ matrix.T`` for (N, 3) rows, as a broadcast multiply-and-sum: XLA fuses it into one
+    elementwise loop, where a 3x3 dot_general batched over sessions and Jacobian tangents is slow on CPU."""
+    return jnp.sum(matrix[None, :, :] * vectors[:, None, :], axis=-1)
+
+
+def _radial_parts(params: Array, u: Array) -> tuple[Array, Array, Array, Array]:
+    """``d = u − c``, ``z = S d``, ``|z|`` and a division-safe ``|z|`` for the radial residual."""
+    centre, shape = params[:3], _symmetric(params[3:])
+    d = u - centre[None, :]
+    z = _apply(shape, d)
+    norm = _safe_norm(z)
+    return d, z, norm, jnp.where(norm > 0, norm, 1.0)
+
+
+def _radial_jacobian(params: Array, u: Array, weights: Array) -> Array:
+    """Analytic Jacobian ``(N, 9)`` of the weighted radial residual with respect to (c, S entries).
+
+    With ``z = S d``, ``d = u − c`` and S symmetric: ``∂|z|/∂c = −S z / |z|``,
+    ``∂|z|/∂S_jj = z_j d_j / |z|`` and ``∂|z|/∂S_jk = (z_j d_k + z_k d_j) / |z|`` for j ≠ k.
+    """
+    d, z, norm, safe = _radial_parts(params, u)
+    shape = _symmetric(params[3:])
+    columns = [-_apply(shape, z)[:, i] for i in range(3)]
+    columns += [z[:, i] * d[:, i] for i in range(3)]
+    columns += [z[:, j] * d[:, k] + z[:, k] * d[:, j] for j, k in ((0, 1), (0, 2), (1, 2))]
+    scale = jnp.where(norm > 0, weights / safe, 0.0)
+    return jnp.stack(columns, axis=-1) * scale[:, None]
+
+
+@jax.custom_jvp
+def _weighted_radial(params: Array, u: Array, weights: Array) -> Array:
+    _, _, norm, _ = _radial_parts(params, u)
+    return weights * (norm - 1.0)
+
+
+@_weighted_radial.defjvp
+def _weighted_radial_jvp(primals, tangents):
+    # Through the analytic Jacobian, so that the solver's 9 tangents per iteration cost elementwise
+    # passes instead of forward-mode through the norm; u̇ enters like −ċ.
+    params, u, weights = primals
+    params_dot, u_dot, weights_dot = tangents
+    jacobian = _radial_jacobian(params, u, weights)
+    _, _, norm, _ = _radial_parts(params, u)
+    centre_columns = jacobian[:, :3]
+    out_dot = jnp.sum(jacobian * params_dot[None, :], axis=-1) - jnp.sum(centre_columns * u_dot, axis=-1)
+    return weights * (norm - 1.0), out_dot + weights_dot * (norm - 1.0)
+
+
 def _radial_residuals(params: Array, args: tuple[Array, Array]) -> Array:
     """Weighted ``|S (u − c)| − 1`` for normalised samples ``u``; params = (c (3), S entries (6))."""
     u, weights = args
-    centre, shape = params[:3], _symmetric(params[3:])
-    return weights * (_safe_norm((u - centre[None, :]) @ shape) - 1.0)
+    return _weighted_radial(params, u, weights)
 
 
 def _algebraic_start(u: Array, weights: Array) -> Array:
@@ -210,21 +262,32 @@ def _physical(params: Array, mean: Array, scale: Array, reference_field: Array, 
     return jnp.concatenate([b, _entries(unit_A * field), field[None]])
 
 
-def _fibonacci_sphere(num_points: int, dtype) -> Array:
-    """Nearly equal-area directions on the unit sphere (a Fibonacci lattice), ``(num_points, 3)``."""
-    index = jnp.arange(num_points, dtype=dtype) + 0.5
-    z = 1.0 - 2.0 * index / num_points
-    azimuth = index * (math.pi * (3.0 - math.sqrt(5.0)))
-    radius = jnp.sqrt(1.0 - z * z)
-    return jnp.stack([radius * jnp.cos(azimuth), radius * jnp.sin(azimuth), z], axis=-1)
-
-
 def _coverage(directions: Array, valid: Array) -> Array:
-    """Fraction of sphere cells (nearest lattice direction) that hold at least one valid direction."""
-    lattice = _fibonacci_sphere(_COVERAGE_CELLS, directions.dtype)
-    cell = jnp.argmax(directions @ lattice.T, axis=-1)
-    occupied = jnp.zeros(_COVERAGE_CELLS, bool).at[cell].max(valid)
-    return jnp.mean(occupied.astype(directions.dtype))
+    """Fraction of the 96 cells of an equiangular cubed sphere that hold at least one valid direction.
+
+    A direction falls on the cube face of its largest component; the two other components, divided by
+    it, map through ``(4/π) atan`` to face coordinates in [−1, 1], split 4 × 4 (cells of nearly equal
+    area, within a factor 1.3). Distinct cells are counted after a sort, which stays cheap under vmap.
+    """
+    magnitude = jnp.abs(directions)
+    axis = jnp.argmax(magnitude, axis=-1)
+    major = jnp.take_along_axis(directions, axis[:, None], axis=-1)[:, 0]
+    safe_major = jnp.where(major == 0, 1.0, major)
+    others = jnp.stack(
+        [
+            jnp.where(axis == 0, directions[:, 1], directions[:, 0]),
+            jnp.where(axis == 2, directions[:, 1], directions[:, 2]),
+        ],
+        axis=-1,
+    )
+    face_xy = (4.0 / math.pi) * jnp.arctan(others / jnp.abs(safe_major)[:, None])
+    grid = jnp.clip(jnp.floor((face_xy + 1.0) * 2.0), 0, 3).astype(jnp.int32)
+    face = 2 * axis.astype(jnp.int32) + (major < 0).astype(jnp.int32)
+    cell = jnp.where(valid, face * 16 + grid[:, 0] * 4 + grid[:, 1], _COVERAGE_CELLS)
+    ordered = jnp.sort(cell)
+    first_of_kind = jnp.concatenate([jnp.ones(1, bool), ordered[1:] != ordered[:-1]])
+    distinct = jnp.sum((first_of_kind & (ordered < _COVERAGE_CELLS)).astype(jnp.int32))
+    return distinct.astype(directions.dtype) / _COVERAGE_CELLS
 
 
 def _fit_core(
@@ -269,7 +332,7 @@ def _fit_core(
     # Gauss-Newton covariance in normalised space, propagated to the physical gauge.
     residuals = _radial_residuals(params, args)
     sigma2 = jnp.sum(residuals**2) / jnp.maximum(count - NUM_PARAMETERS, 1.0)
-    jacobian = jax.jacfwd(_radial_residuals)(params, args)
+    jacobian = _radial_jacobian(params, u, weights)
     curvature = jacobian.T @ jacobian
     curvature_eigenvalues = jnp.linalg.eigvalsh(curvature)
     ill_conditioned = curvature_eigenvalues[0] <= 10 * eps * curvature_eigenvalues[-1]
@@ -371,8 +434,8 @@ def fit_ellipsoid(
         reference_field: known field strength in µT (e.g. from IGRF/WMM) fixing the scale of ``A``;
             default None fits it.
         max_steps: Levenberg–Marquardt iteration limit (static).
-        rtol, atol: solver tolerances on the normalised parameters (order 1); default ``sqrt(eps)`` of the
-            samples' dtype (1.5e-8 in float64, 3.5e-4 in float32).
+        rtol, atol: solver tolerances on the normalised parameters (order 1); default
+            ``max(1e-6, sqrt(eps))`` of the samples' dtype (1e-6 in float64, 3.5e-4 in float32).
         min_thickness: samples whose smallest principal standard deviation is below this fraction of the
             largest are ``degenerate_geometry`` (0.05: a ±3° band around a great circle).
         throw: on concrete (non-traced) input, raise if the fit fails: ``ValueError`` for bad input
@@ -407,7 +470,9 @@ def fit_ellipsoid(
     reference = jnp.asarray(1.0 if reference_field is None else reference_field, samples.dtype)
     if reference.shape != ():
         raise ValueError(f"fit_ellipsoid: reference_field must be a scalar, got shape {reference.shape}")
-    default_tol = float(np.sqrt(np.finfo(samples.dtype).eps))
+    # 1e-6 on parameters of order one is ~5e-5 µT on a 50 µT field, far below any standard error; a
+    # tighter default only lets round-off keep a few sessions iterating (and a vmapped batch with them).
+    default_tol = max(1e-6, float(np.sqrt(np.finfo(samples.dtype).eps)))
     output_dtype = samples.dtype
     if jax.config.read("jax_enable_x64") and samples.dtype != jnp.float64:
         # optimistix's Levenberg-Marquardt mixes a float64 step size into a lower-precision problem when
