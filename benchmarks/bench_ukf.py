@@ -42,10 +42,19 @@ def parse_args():
         default=os.cpu_count(),
         help="host CPU devices to shard the walk axis over (one per core; 1 = a single device)",
     )
+    parser.add_argument(
+        "--pool",
+        type=int,
+        default=os.cpu_count(),
+        help="XLA:CPU thread-pool size (PJRT_NPROC). pdrjax's import-time default on jaxlib 0.10 is 8, a "
+        "guard against a batched-LAPACK deadlock; the closed-form filter uses no LAPACK, and on 2 cores the "
+        "oversized pool measured 1.6x slower, so the benchmark uses one thread per core unless told otherwise",
+    )
     return parser.parse_args()
 
 
 ARGS = parse_args()
+os.environ.setdefault("PJRT_NPROC", str(ARGS.pool))
 # One XLA host device per core: the walk axis is sharded over them (JAX's own scale-out, no job system).
 os.environ["XLA_FLAGS"] = (
     f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count={ARGS.devices}"
@@ -191,6 +200,7 @@ def main():
         f"machine: {platform.machine()} {platform.processor() or ''}, {os.cpu_count()} cores, jax {jax.__version__}"
     )
     print(f"devices: {jax.devices()} (walk axis sharded over them when it divides evenly)")
+    print(f"XLA:CPU pool: PJRT_NPROC={os.environ['PJRT_NPROC']}")
     print(f"data: {walks} walks x {num_samples} samples, {ARGS.dtype}; Julier sigma points (kappa = 0)")
     samples = jax.block_until_ready(
         jax.jit(jax.vmap(lambda k: simulate(k, num_samples, dtype)))(jr.split(jr.PRNGKey(0), walks))
