@@ -3,6 +3,7 @@ import jax.numpy as jnp
 import jax.random as jr
 import numpy as np
 import pytest
+from _motion import tumbling_field
 from filterpy.kalman import JulierSigmaPoints as FilterpyJulier
 from filterpy.kalman import MerweScaledSigmaPoints as FilterpyMerwe
 from filterpy.kalman import UnscentedKalmanFilter
@@ -159,23 +160,6 @@ def test_linear_gaussian_model_reproduces_the_kalman_filter(scheme):
     np.testing.assert_array_equal(result.used, mask)
 
 
-def rotating_field(key, num_steps, field_uT=50.0):
-    """Corrected field samples of a sensor tumbling about a slowly wandering axis (all axes observable)."""
-    from pdrjax import geometry
-
-    k_rate, k_q = jr.split(key)
-    rates = jnp.cumsum(0.05 * jr.normal(k_rate, (num_steps, 3)), axis=0) + jnp.array([[0.6, -0.4, 0.8]])
-    q0 = geometry.random_quaternion(key=k_q)
-
-    def step(q, omega):
-        q = geometry.quat_propagate(q, omega, 0.02)
-        return q, q
-
-    _, quats = jax.lax.scan(step, q0, rates)
-    field_nav = jnp.array([0.0, 0.66, -0.75]) * field_uT / jnp.linalg.norm(jnp.array([0.0, 0.66, -0.75]))
-    return geometry.quat_rotate(geometry.quat_conjugate(quats), jnp.broadcast_to(field_nav, (num_steps, 3)))
-
-
 @pytest.mark.parametrize(
     "ours, theirs",
     [
@@ -195,7 +179,7 @@ def test_paper_model_agrees_with_filterpy(ours, theirs):
     """
     num_steps, field = 300, 50.0
     true_bias = jnp.array([2.0, -1.5, 3.0])
-    samples = rotating_field(jr.PRNGKey(6), num_steps, field) + true_bias[None, :]
+    samples = tumbling_field(jr.PRNGKey(6), num_steps) + true_bias[None, :]
     samples = samples + 0.5 * jr.normal(jr.PRNGKey(7), samples.shape)
     model, observation = residual_bias_model(
         reference_field=field, process_std_uT=0.02, measurement_std_uT=0.5

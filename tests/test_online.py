@@ -5,30 +5,14 @@ import jax.random as jr
 import numpy as np
 import pytest
 import scipy.stats
+from _motion import FIELD_NAV, FIELD_UT, tumbling_field
 
 from pdrjax import geometry
 from pdrjax.filters import CubatureSigmaPoints, MerweSigmaPoints
 from pdrjax.magnetics import online as online_module
 from pdrjax.magnetics import track_residual_bias
 
-FIELD_UT = 50.0
 NOISE_UT = 0.5
-# Chongqing-like field direction (inclination ~46°), body frame before rotation: ENU (0, north, up).
-FIELD_NAV = jnp.array([0.0, 34.7, -36.0]) * FIELD_UT / float(np.hypot(34.7, 36.0))
-
-
-def tumbling_field(key, num_steps, rate_scale=1.0):
-    """Body-frame field of a sensor tumbling about a wandering axis (every bias component observable)."""
-    k_rate, k_q = jr.split(key)
-    rates = jnp.cumsum(0.05 * jr.normal(k_rate, (num_steps, 3)), axis=0) + jnp.array([[0.6, -0.4, 0.8]])
-    q0 = geometry.random_quaternion(key=k_q)
-
-    def step(q, omega):
-        q = geometry.quat_propagate(q, rate_scale * omega, 0.02)
-        return q, q
-
-    _, quats = jax.lax.scan(step, q0, rates)
-    return geometry.quat_rotate(geometry.quat_conjugate(quats), jnp.broadcast_to(FIELD_NAV, (num_steps, 3)))
 
 
 def yaw_only_field(num_steps, turns=3.0):
