@@ -47,24 +47,25 @@ def earth_field(
 
 
 def dipole_field(
-    position_m: Float[ArrayLike, "... 3"], source_m: Float[Array, "J 3"], moment_Am2: Float[Array, "J 3"]
-) -> Float[Array, "... 3"]:
+    position_m: Float[ArrayLike, "N 3"], source_m: Float[Array, "J 3"], moment_Am2: Float[Array, "J 3"]
+) -> Float[Array, "N 3"]:
     """Field of point magnetic dipoles (e.g. steel structures beside a track), ENU, µT.
 
     ``B = μ0/4π · (3 (m·r̂) r̂ − m) / r³`` summed over the sources; it changes both the direction and the
     magnitude of the total field, and falls off as 1/r³ (a 400 A·m² source gives ~3 µT at 3 m).
 
     Args:
-        position_m: where to evaluate, ``(..., 3)`` m.
+        position_m: where to evaluate, ``(N, 3)`` m.
         source_m: source positions ``(J, 3)`` m.
         moment_Am2: dipole moments ``(J, 3)`` A·m².
     """
-    r = jnp.asarray(position_m)[..., None, :] - source_m  # (..., J, 3)
+    r = jnp.asarray(position_m)[:, None, :] - source_m[None, :, :]  # (N, J, 3)
     distance = jnp.linalg.norm(r, axis=-1, keepdims=True)
     unit = r / distance
-    along = jnp.sum(moment_Am2 * unit, axis=-1, keepdims=True)
-    field = _MU0_OVER_4PI_UT * (3.0 * along * unit - moment_Am2) / distance**3
-    return jnp.sum(field, axis=-2)
+    moment = moment_Am2[None, :, :]
+    along = jnp.sum(moment * unit, axis=-1, keepdims=True)
+    field = _MU0_OVER_4PI_UT * (3.0 * along * unit - moment) / distance**3
+    return jnp.sum(field, axis=1)
 
 
 def gauss_markov(

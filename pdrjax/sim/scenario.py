@@ -62,8 +62,9 @@ class Scenario(eqx.Module):
         gait: walker kinematics (`Gait`).
         sensors: IMU and magnetometer error levels (`SensorSpec`, default `MPU9250`).
         mount_rpy_rad: mounting misalignment of the sensor on the pelvis, (roll, pitch, heading), rad.
-        calibration_tilt_rad: amplitude of the tilts while the unit is rotated in the air: π/2 covers the
-            whole sphere of field directions, small values only a band around the horizontal.
+        calibration_tilt_rad: amplitude of the roll and pitch oscillations while the unit is rotated in the
+            air (heading turns freely): π covers the whole sphere of field directions, small values only
+            a band around the horizontal circle (0: turning about the vertical only).
         field_intensity_uT, field_inclination_rad, field_declination_rad: the Earth's field (default:
             Chongqing, IGRF-13, see `pdrjax.sim.environment`).
         error_ranges: ranges of the random hard/soft-iron errors (`pdrjax.magnetics.ErrorRanges`).
@@ -79,7 +80,7 @@ class Scenario(eqx.Module):
     gait: Gait = eqx.field(default_factory=Gait)
     sensors: SensorSpec = MPU9250
     mount_rpy_rad: Float[ArrayLike, "3"] = eqx.field(default_factory=lambda: jnp.array([0.02, -0.03, 0.05]))
-    calibration_tilt_rad: Float[ArrayLike, ""] = math.pi / 2
+    calibration_tilt_rad: Float[ArrayLike, ""] = math.pi
     field_intensity_uT: Float[ArrayLike, ""] = CHONGQING_INTENSITY_UT
     field_inclination_rad: Float[ArrayLike, ""] = CHONGQING_INCLINATION_RAD
     field_declination_rad: Float[ArrayLike, ""] = CHONGQING_DECLINATION_RAD
@@ -161,10 +162,10 @@ def _check_values(scenario: Scenario) -> None:
 
 
 def _slerp(q0: Array, q1: Array, u: Array) -> Array:
-    """Geodesic interpolation between two unit quaternions, ``u ∈ [0, 1]`` (broadcast over u)."""
+    """Geodesic interpolation between two unit quaternions at fractions ``u`` (N,) in [0, 1]."""
     delta = geometry.quat_to_rotvec(geometry.quat_multiply(geometry.quat_conjugate(q0), q1))
     return geometry.quat_multiply(
-        jnp.broadcast_to(q0, (*u.shape, 4)), geometry.quat_from_rotvec(u[..., None] * delta)
+        jnp.broadcast_to(q0, (*u.shape, 4)), geometry.quat_from_rotvec(u[:, None] * delta[None, :])
     )
 
 
@@ -182,9 +183,9 @@ def _simulate(scenario: Scenario, key: Array) -> tuple[Recording, Truth]:
     tilt = jnp.asarray(scenario.calibration_tilt_rad, dtype)
     # Incommensurate rates so the tilts and the turning never repeat in step: the field sweeps the sphere.
     cal_attitude = geometry.quat_from_euler(
-        tilt * jnp.sin(0.9 * t_cal + phases[0]),
-        tilt * jnp.sin(0.55 * t_cal + phases[1]),
-        0.4 * t_cal + phases[2],
+        tilt * jnp.sin(1.7 * t_cal + phases[0]),
+        tilt * jnp.sin(1.3 * t_cal + phases[1]),
+        1.1 * t_cal + phases[2],
     )
     step_lengths = scenario.gait.step_length_m * (
         1.0 + scenario.gait.step_length_cv * jr.normal(keys[1], (scenario.max_steps + 1,), dtype)
@@ -245,7 +246,15 @@ def _simulate(scenario: Scenario, key: Array) -> tuple[Recording, Truth]:
 
     # --- phases and steps
     index = jnp.arange(num_samples)
-    moving = jnp.concatenate([jnp.zeros(walk_start, bool), phase_intensity[:, 1] > 1e-3])
+    walking = phase_intensity[:, 1] > 0
+    # A sample whose successor moves already has a non-zero second difference: it belongs to the walk.
+    # So does the first sample after the stop (its predecessor moved).
+    walking = (
+        walking
+        | jnp.concatenate([walking[1:], jnp.zeros(1, bool)])
+        | jnp.concatenate([jnp.zeros(1, bool), walking[:-1]])
+    )
+    moving = jnp.concatenate([jnp.zeros(walk_start, bool), walking])
     calibration = index < n_cal + n_trans
     still = ~calibration & ~moving
     phase = jnp.concatenate([jnp.zeros(walk_start, dtype), phase_intensity[:, 0]])
@@ -306,5 +315,7 @@ def simulate(scenario: Scenario | None = None, *, key: Array) -> tuple[Recording
     scenario = Scenario() if scenario is None else scenario
     _check_values(scenario)
     # Every Python number in the scenario becomes an array, so that it is traced (never a recompile).
-    scenario = jax.tree.map(lambda x: jnp.asarray(x) if isinstance(x, int | float) else x, scenario)
+    scenario = jax.tree.map(
+        lambda x: jnp.asarray(x, jnp.result_type(float)) if isinstance(x, int | float) else x, scenario
+    )
     return _simulate_jit(scenario, key)

@@ -4,7 +4,8 @@ The walk is driven by the gait phase ``φ = f τ`` (f steps per second; a step e
 The distance along the route grows at ``ds/dτ = f ℓ(φ) (1 + a_surge cos 2πφ) g``, where ``ℓ(φ)`` blends
 the per-step lengths smoothly (smoothstep between consecutive steps, so speed stays continuous) and
 ``g ∈ [0, 1]`` is the walking intensity, ramping up over the first ``ramp_s`` and down over the last
-step length of the route, so the walker starts and stops smoothly. On top of the route point the pelvis
+step length of the route, so the walker starts smoothly and stops at the end of the route in finite
+time. On top of the route point the pelvis
 bounces vertically at step frequency, sways laterally at stride frequency (φ/2), and oscillates in yaw,
 pitch and roll; all oscillations scale with ``g``.
 
@@ -80,8 +81,9 @@ def walk_trajectory(
     dtype = step_lengths_m.dtype
     tau = jnp.arange(num_samples, dtype=dtype) * dt
     phase = jnp.asarray(gait.cadence_hz, dtype) * tau
-    index = jnp.floor(phase).astype(jnp.int32)
-    blend = _smoothstep(phase - index)
+    whole = jnp.floor(phase)
+    index = whole.astype(jnp.int32)
+    blend = _smoothstep(phase - whole)
     last = step_lengths_m.shape[0] - 1
     length_now = step_lengths_m[jnp.clip(index, 0, last)]
     length_next = step_lengths_m[jnp.clip(index + 1, 0, last)]
@@ -94,9 +96,12 @@ def walk_trajectory(
 
     def advance(s, inputs):
         rate_k, up_k = inputs
-        # Slow down over the last step length so that the walker stops at the end of the route.
-        intensity = up_k * _smoothstep((total - s) / gait.step_length_m)
-        return s + dt * rate_k * intensity, (s, intensity)
+        # Slow down over the last step length. The fourth root makes the speed fall like √(remaining
+        # distance), so the walker arrives in finite time with a bounded deceleration and then stands
+        # exactly at the end (intensity 0), instead of creeping towards it forever.
+        remaining = _smoothstep((total - s) / gait.step_length_m)
+        intensity = up_k * jnp.sqrt(jnp.sqrt(remaining))
+        return jnp.minimum(s + dt * rate_k * intensity, total), (s, intensity)
 
     _, (arc, intensity) = jax.lax.scan(advance, jnp.zeros((), dtype), (rate, ramp_up))
     horizontal, route_heading = route.at(arc)
