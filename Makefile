@@ -33,6 +33,7 @@ $(BENCH_STAMP): pyproject.toml | $(PY)
 bench: $(BENCH_STAMP)
 	$(PY) benchmarks/bench_ellipsoid.py
 	$(PY) benchmarks/bench_ukf.py
+	$(PY) benchmarks/bench_sim.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache build *.egg-info

@@ -167,3 +167,21 @@ def test_impossible_scenarios_raise(make, message):
 def test_sample_rate_too_low_for_the_gait_raises_at_construction():
     with pytest.raises(ValueError, match="too low for the gait"):
         Scenario(fs=10.0)
+
+
+def test_few_orientations_calibration_is_sparse():
+    """Holding the unit in 4 orientations gives a poor calibration set: few covered cells."""
+    recording, _ = simulate(short_scenario(calibration_orientations=4), key=jr.PRNGKey(8))
+    fit = fit_ellipsoid(recording.mag, mask=recording.calibration, throw=False)
+    tumbled, _ = simulate(short_scenario(), key=jr.PRNGKey(8))
+    full = fit_ellipsoid(tumbled.mag, mask=tumbled.calibration)
+    # 4 poses joined by 4 geodesic turns trace a few arcs on the sphere.
+    assert float(fit.coverage) < 0.5 * float(full.coverage)
+
+
+def test_cadence_varies_between_walks():
+    keys = jr.split(jr.PRNGKey(9), 2)
+    _, truth = jax.vmap(lambda k: simulate(short_scenario(), key=k))(keys)
+    counts = np.asarray(truth.step_mask.sum(axis=1))
+    first_steps = np.asarray(truth.step_index[:, 5] - truth.step_index[:, 4])
+    assert first_steps[0] != first_steps[1] or counts[0] != counts[1]

@@ -28,7 +28,7 @@ from pdrjax.sim.environment import (
 )
 from pdrjax.sim.routes import Route, stadium
 from pdrjax.sim.sensors import MPU9250, SensorSpec, apply_sensor_errors
-from pdrjax.sim.walker import Gait, imu_signals, walk_trajectory
+from pdrjax.sim.walker import Gait, imu_signals, smoothstep, walk_trajectory
 from pdrjax.types import Recording, Truth
 
 __all__ = ["Scenario", "simulate"]
@@ -54,8 +54,8 @@ def _default_sources() -> tuple[Array, Array]:
 class Scenario(eqx.Module):
     """Everything a simulated session depends on; the default is the paper's setting.
 
-    Static (they fix array shapes): ``fs``, ``calibration_s``, ``transition_s``, ``still_s``,
-    ``walk_s``, ``max_steps``. Traced: everything else.
+    Static (they fix array shapes or the program): ``fs``, ``calibration_s``, ``transition_s``,
+    ``still_s``, ``walk_s``, ``max_steps``, ``calibration_orientations``. Traced: everything else.
 
     Attributes:
         route: the walking route (default: one 350 m lap of an athletics-track shape).
@@ -65,6 +65,8 @@ class Scenario(eqx.Module):
         calibration_tilt_rad: amplitude of the roll and pitch oscillations while the unit is rotated in the
             air (heading turns freely): π covers the whole sphere of field directions, small values only
             a band around the horizontal circle (0: turning about the vertical only).
+        calibration_orientations: 0 (default) tumbles as above; K > 0 instead holds the unit in K random
+            orientations in turn (a sparse calibration).
         field_intensity_uT, field_inclination_rad, field_declination_rad: the Earth's field (default:
             Chongqing, IGRF-13, see `pdrjax.sim.environment`).
         error_ranges: ranges of the random hard/soft-iron errors (`pdrjax.magnetics.ErrorRanges`).
@@ -96,8 +98,9 @@ class Scenario(eqx.Module):
     calibration_s: float = eqx.field(default=30.0, static=True)
     transition_s: float = eqx.field(default=2.0, static=True)
     still_s: float = eqx.field(default=10.0, static=True)
-    walk_s: float = eqx.field(default=300.0, static=True)
+    walk_s: float = eqx.field(default=340.0, static=True)  # the 350 m lap takes ~280 s; room for slow walkers
     max_steps: int = eqx.field(default=640, static=True)
+    calibration_orientations: int = eqx.field(default=0, static=True)
 
     def __check_init__(self):
         if self.fs < 20.0:
@@ -107,6 +110,8 @@ class Scenario(eqx.Module):
         for name in ("calibration_s", "transition_s", "still_s", "walk_s"):
             if getattr(self, name) < 0:
                 raise ValueError(f"Scenario: {name} must be non-negative, got {getattr(self, name)}")
+        if self.calibration_orientations < 0:
+            raise ValueError("Scenario: calibration_orientations must be >= 0")
         if self.walk_s <= 0 or self.max_steps < 1:
             raise ValueError("Scenario: walk_s and max_steps must be positive")
 
@@ -162,11 +167,34 @@ def _check_values(scenario: Scenario) -> None:
 
 
 def _slerp(q0: Array, q1: Array, u: Array) -> Array:
-    """Geodesic interpolation between two unit quaternions at fractions ``u`` (N,) in [0, 1]."""
+    """Geodesic interpolation between unit quaternions ``(N, 4)`` (or ``(4,)``) at fractions ``u`` (N,)."""
+    q0, q1 = jnp.broadcast_to(q0, (*u.shape, 4)), jnp.broadcast_to(q1, (*u.shape, 4))
     delta = geometry.quat_to_rotvec(geometry.quat_multiply(geometry.quat_conjugate(q0), q1))
-    return geometry.quat_multiply(
-        jnp.broadcast_to(q0, (*u.shape, 4)), geometry.quat_from_rotvec(u[:, None] * delta[None, :])
-    )
+    return geometry.quat_multiply(q0, geometry.quat_from_rotvec(u[:, None] * delta))
+
+
+def _calibration_attitude(scenario: Scenario, key: Array, num_samples: int, dt: float, dtype) -> Array:
+    """Attitude while the unit is rotated in the air, ``(num_samples, 4)``.
+
+    Tumbling (default): roll and pitch oscillate with amplitude ``calibration_tilt_rad`` while the heading
+    turns, at incommensurate rates so that the pattern never repeats and the field sweeps the sphere.
+    With ``calibration_orientations = K > 0``: the unit is held in K random orientations in turn, each for
+    the first half of its slot, and turned smoothly to the next in the second half.
+    """
+    t = jnp.arange(num_samples, dtype=dtype) * dt
+    k_phase, k_orientations = jr.split(key)
+    if scenario.calibration_orientations == 0:
+        phases = jr.uniform(k_phase, (3,), dtype, 0.0, 2 * jnp.pi)
+        tilt = jnp.asarray(scenario.calibration_tilt_rad, dtype)
+        return geometry.quat_from_euler(
+            tilt * jnp.sin(1.7 * t + phases[0]), tilt * jnp.sin(1.3 * t + phases[1]), 1.1 * t + phases[2]
+        )
+    count = scenario.calibration_orientations
+    poses = geometry.random_quaternion(key=k_orientations, shape=(count,)).astype(dtype)
+    slot = jnp.arange(num_samples) * count // max(num_samples, 1)
+    local = (jnp.arange(num_samples, dtype=dtype) * count / max(num_samples, 1)) - slot.astype(dtype)
+    following = jnp.minimum(slot + 1, count - 1)
+    return _slerp(poses[slot], poses[following], smoothstep(2.0 * local - 1.0))
 
 
 def _simulate(scenario: Scenario, key: Array) -> tuple[Recording, Truth]:
@@ -178,27 +206,23 @@ def _simulate(scenario: Scenario, key: Array) -> tuple[Recording, Truth]:
     keys = jr.split(key, 8)
 
     # --- attitude and position over the whole session
-    t_cal = jnp.arange(n_cal, dtype=dtype) * dt
-    phases = jr.uniform(keys[0], (3,), dtype, 0.0, 2 * jnp.pi)
-    tilt = jnp.asarray(scenario.calibration_tilt_rad, dtype)
-    # Incommensurate rates so the tilts and the turning never repeat in step: the field sweeps the sphere.
-    cal_attitude = geometry.quat_from_euler(
-        tilt * jnp.sin(1.7 * t_cal + phases[0]),
-        tilt * jnp.sin(1.3 * t_cal + phases[1]),
-        1.1 * t_cal + phases[2],
-    )
+    cal_attitude = _calibration_attitude(scenario, keys[0], n_cal, dt, dtype)
+    # Cadence varies between walks; step lengths vary from step to step.
+    k_steps, k_cadence = jr.split(keys[1])
+    cadence = scenario.gait.cadence_hz * (1.0 + scenario.gait.cadence_cv * jr.normal(k_cadence, (), dtype))
+    gait = eqx.tree_at(lambda g: g.cadence_hz, scenario.gait, cadence)
     step_lengths = scenario.gait.step_length_m * (
-        1.0 + scenario.gait.step_length_cv * jr.normal(keys[1], (scenario.max_steps + 1,), dtype)
+        1.0 + scenario.gait.step_length_cv * jr.normal(k_steps, (scenario.max_steps + 1,), dtype)
     )
     walk_position, walk_pelvis, arc, phase_intensity = walk_trajectory(
-        scenario.route, scenario.gait, step_lengths, n_walk, dt
+        scenario.route, gait, step_lengths, n_walk, dt
     )
     start = jnp.concatenate([scenario.route.start_m.astype(dtype), jnp.zeros(1, dtype)])
     mount = geometry.quat_from_euler(*jnp.unstack(jnp.asarray(scenario.mount_rpy_rad, dtype)))
     walk_attitude = geometry.quat_multiply(walk_pelvis, jnp.broadcast_to(mount, walk_pelvis.shape))
     rest_attitude = walk_attitude[0]
     u = (jnp.arange(n_trans, dtype=dtype) + 1.0) / max(n_trans, 1)
-    trans_attitude = _slerp(cal_attitude[-1], rest_attitude, u * u * (3.0 - 2.0 * u))
+    trans_attitude = _slerp(cal_attitude[-1], rest_attitude, smoothstep(u))
     attitude = jnp.concatenate(
         [cal_attitude, trans_attitude, jnp.broadcast_to(rest_attitude, (n_still, 4)), walk_attitude]
     )

@@ -26,7 +26,7 @@ from jaxtyping import Array, ArrayLike, Float
 from pdrjax import geometry
 from pdrjax.sim.routes import Route
 
-__all__ = ["GRAVITY_MPS2", "Gait", "imu_signals", "walk_trajectory"]
+__all__ = ["GRAVITY_MPS2", "Gait", "imu_signals", "smoothstep", "walk_trajectory"]
 
 GRAVITY_MPS2 = 9.80665
 
@@ -42,7 +42,8 @@ class Gait(eqx.Module):
     Attributes:
         step_length_m: mean step length, m.
         step_length_cv: per-step length variability (coefficient of variation).
-        cadence_hz: steps per second.
+        cadence_hz: mean steps per second.
+        cadence_cv: variability of the cadence between walks (coefficient of variation).
         surge: relative forward-speed oscillation at step frequency.
         bounce_m: vertical pelvis oscillation amplitude, m (step frequency).
         sway_m: lateral oscillation amplitude, m (stride frequency).
@@ -54,6 +55,7 @@ class Gait(eqx.Module):
     step_length_m: Float[ArrayLike, ""] = 0.7
     step_length_cv: Float[ArrayLike, ""] = 0.05
     cadence_hz: Float[ArrayLike, ""] = 1.8
+    cadence_cv: Float[ArrayLike, ""] = 0.05
     surge: Float[ArrayLike, ""] = 0.1
     bounce_m: Float[ArrayLike, ""] = 0.025
     sway_m: Float[ArrayLike, ""] = 0.02
@@ -63,7 +65,8 @@ class Gait(eqx.Module):
     ramp_s: Float[ArrayLike, ""] = 1.0
 
 
-def _smoothstep(x: Array) -> Array:
+def smoothstep(x: Array) -> Array:
+    """``3x² − 2x³`` on [0, 1], clamped outside: a ramp with zero slope at both ends."""
     x = jnp.clip(x, 0.0, 1.0)
     return x * x * (3.0 - 2.0 * x)
 
@@ -83,7 +86,7 @@ def walk_trajectory(
     phase = jnp.asarray(gait.cadence_hz, dtype) * tau
     whole = jnp.floor(phase)
     index = whole.astype(jnp.int32)
-    blend = _smoothstep(phase - whole)
+    blend = smoothstep(phase - whole)
     last = step_lengths_m.shape[0] - 1
     length_now = step_lengths_m[jnp.clip(index, 0, last)]
     length_next = step_lengths_m[jnp.clip(index + 1, 0, last)]
@@ -91,7 +94,7 @@ def walk_trajectory(
     rate = (
         jnp.asarray(gait.cadence_hz, dtype) * step_length * (1.0 + gait.surge * jnp.cos(2 * jnp.pi * phase))
     )
-    ramp_up = _smoothstep(tau / gait.ramp_s)
+    ramp_up = smoothstep(tau / gait.ramp_s)
     total = route.length_m
 
     def advance(s, inputs):
@@ -99,7 +102,7 @@ def walk_trajectory(
         # Slow down over the last step length. The fourth root makes the speed fall like √(remaining
         # distance), so the walker arrives in finite time with a bounded deceleration and then stands
         # exactly at the end (intensity 0), instead of creeping towards it forever.
-        remaining = _smoothstep((total - s) / gait.step_length_m)
+        remaining = smoothstep((total - s) / gait.step_length_m)
         intensity = up_k * jnp.sqrt(jnp.sqrt(remaining))
         return jnp.minimum(s + dt * rate_k * intensity, total), (s, intensity)
 
