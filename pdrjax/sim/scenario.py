@@ -27,7 +27,7 @@ from pdrjax.sim.environment import (
     gauss_markov,
 )
 from pdrjax.sim.routes import Route, stadium
-from pdrjax.sim.sensors import MPU9250, SensorSpec, apply_sensor_errors
+from pdrjax.sim.sensors import MPU9250, SensorSpec
 from pdrjax.sim.walker import Gait, imu_signals, smoothstep, walk_trajectory
 from pdrjax.types import Recording, Truth
 
@@ -248,25 +248,8 @@ def _simulate(scenario: Scenario, key: Array) -> tuple[Recording, Truth]:
     mag = errors.distort(field_body) + residual + mag_noise
 
     # --- inertial sensor errors
-    spec = scenario.sensors
-    acc, _ = apply_sensor_errors(
-        specific_force,
-        key=keys[6],
-        fs=scenario.fs,
-        noise_density=spec.acc_noise_density,
-        bias_std=spec.acc_bias_std,
-        bias_walk=spec.acc_bias_walk,
-        scale_std=spec.acc_scale_std,
-    )
-    gyr, _ = apply_sensor_errors(
-        rate,
-        key=keys[7],
-        fs=scenario.fs,
-        noise_density=spec.gyro_noise_density,
-        bias_std=spec.gyro_bias_std,
-        bias_walk=spec.gyro_bias_walk,
-        scale_std=spec.gyro_scale_std,
-    )
+    acc = scenario.sensors.measure("acc", specific_force, key=keys[6], fs=scenario.fs)
+    gyr = scenario.sensors.measure("gyro", rate, key=keys[7], fs=scenario.fs)
 
     # --- phases and steps
     index = jnp.arange(num_samples)

@@ -40,6 +40,19 @@ class SensorSpec(eqx.Module):
     gyro_scale_std: Float[ArrayLike, ""] = 0.0
     mag_noise_std: Float[ArrayLike, ""] = 0.0
 
+    def measure(self, sensor: str, signal: Float[Array, "T 3"], *, key: Array, fs) -> Float[Array, "T 3"]:
+        """The ``"acc"`` or ``"gyro"`` measurement of a clean signal (see `apply_sensor_errors`)."""
+        measured, _ = apply_sensor_errors(
+            signal,
+            key=key,
+            fs=fs,
+            noise_density=getattr(self, f"{sensor}_noise_density"),
+            bias_std=getattr(self, f"{sensor}_bias_std"),
+            bias_walk=getattr(self, f"{sensor}_bias_walk"),
+            scale_std=getattr(self, f"{sensor}_scale_std"),
+        )
+        return measured
+
 
 IDEAL = SensorSpec()
 """Perfect sensors (for consistency tests)."""
