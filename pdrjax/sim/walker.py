@@ -111,7 +111,9 @@ def walk_trajectory(
     stride = jnp.pi * phase  # half the step frequency
     right = jnp.stack([jnp.cos(route_heading), -jnp.sin(route_heading)], axis=-1)
     sway = (gait.sway_m * intensity * jnp.sin(stride))[:, None] * right
-    bounce = gait.bounce_m * intensity * jnp.cos(2 * jnp.pi * phase)
+    # The pelvis is lowest at foot contact (integer phase, double support), so the vertical acceleration
+    # and the acceleration magnitude peak there, as they do at heel strike in real gait.
+    bounce = -gait.bounce_m * intensity * jnp.cos(2 * jnp.pi * phase)
     position = jnp.concatenate([horizontal + sway, bounce[:, None]], axis=-1)
     attitude = geometry.quat_from_euler(
         gait.roll_rad * intensity * jnp.cos(stride),
