@@ -1,0 +1,66 @@
+"""Attitude and heading: initial tilt from gravity, tilt-compensated magnetic heading, gyro propagation.
+
+Conventions of `pdrjax.geometry` (ENU, RFU body, ``R_nb = Rz(−ψ) Rx(pitch) Ry(roll)``). At rest the
+accelerometer measures ``f_b = R_nbᵀ (0, 0, g)``, i.e. ``f/|f| = (−sin r cos p, sin p, cos r cos p)``,
+which gives roll and pitch (paper §2, initial alignment). Levelling a body-frame field with the same
+roll and pitch, ``m_h = Rx(p) Ry(r) m_b``, leaves only the heading rotation: ``m_h = Rz(ψ) B_n``, so the
+magnetic heading is ``atan2(−m_h,x, m_h,y)`` and the true heading adds the declination (east positive).
+This is the standard tilt compensation the paper's Eq. 28–30 write with loose symbol names.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, ArrayLike, Float, Int
+
+from pdrjax import geometry
+
+__all__ = ["gyro_attitude", "magnetic_heading", "tilt_from_gravity"]
+
+
+def tilt_from_gravity(
+    specific_force: Float[ArrayLike, "... 3"],
+) -> tuple[Float[Array, "..."], Float[Array, "..."]]:
+    """Roll and pitch (rad) of a sensor at rest from its specific force ``(..., 3)``."""
+    f = jnp.asarray(specific_force)
+    roll = jnp.arctan2(-f[..., 0], f[..., 2])
+    pitch = jnp.arctan2(f[..., 1], jnp.hypot(f[..., 0], f[..., 2]))
+    return roll, pitch
+
+
+def magnetic_heading(
+    field_body: Float[ArrayLike, "... 3"],
+    roll: Float[ArrayLike, "..."],
+    pitch: Float[ArrayLike, "..."],
+    declination_rad: Float[ArrayLike, ""] = 0.0,
+) -> Float[Array, "..."]:
+    """Tilt-compensated heading (rad from true north, clockwise) of a body-frame field (paper Eq. 28–30)."""
+    field_body, roll, pitch = map(jnp.asarray, (field_body, roll, pitch))
+    level = geometry.quat_from_euler(roll, pitch, jnp.zeros_like(roll))
+    m = geometry.quat_rotate(level, field_body)
+    return geometry.wrap_angle(jnp.arctan2(-m[..., 0], m[..., 1]) + declination_rad)
+
+
+def gyro_attitude(
+    initial: Float[Array, "4"],
+    gyr: Float[Array, "T 3"],
+    dt: Float[ArrayLike, ""],
+    bias: Float[Array, "3"],
+    start_index: Int[ArrayLike, ""] = 0,
+) -> Float[Array, "T 4"]:
+    """Quaternion attitude propagated by the bias-corrected gyro (paper Eq. 31–32).
+
+    The attitude is ``initial`` up to and including ``start_index`` (e.g. the end of the still phase)
+    and is propagated from there: sample k holds the attitude at sample k, the rate of sample k acting
+    over [k, k+1].
+    """
+    start = jnp.asarray(start_index)
+
+    def step(q, inputs):
+        omega, k = inputs
+        q = jnp.where(k <= start, initial, q)
+        return geometry.quat_propagate(q, omega - bias, dt), q
+
+    _, attitude = jax.lax.scan(step, initial, (gyr, jnp.arange(gyr.shape[0], dtype=start.dtype)))
+    return attitude

@@ -1,0 +1,161 @@
+"""The PDR pipeline and the paper's three schemes (hard decisions; the smooth relaxation is to come).
+
+``run(recording, params, scheme)``:
+
+1. still phase → gyro bias (mean rate) and initial roll/pitch (mean specific force);
+2. magnetometer per scheme: ``uncalibrated`` (raw readings), ``initial`` (ellipsoid fit on the
+   calibration phase, Eq. 10), ``online`` (initial + residual-bias UKF during the walk, Eq. 11–24);
+   ``gyro_only`` and ``mag_only`` as references;
+3. initial heading: tilt-compensated magnetic heading of the mean still-phase field (Eq. 28–30);
+4. gyro attitude by quaternion propagation (Eq. 31–32) from that initial attitude;
+5. steps (Eq. 26) and their lengths (Eq. 27); per step the gyro heading and the magnetic heading (tilt
+   compensated with the gyro's roll and pitch), fused by Eq. 33 (or one of them alone);
+6. dead reckoning (Eq. 34) from the origin.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import equinox as eqx
+import jax.numpy as jnp
+from jaxtyping import Array, ArrayLike, Bool, Float
+
+from pdrjax import geometry
+from pdrjax.magnetics import EllipsoidFit, fit_ellipsoid, track_residual_bias
+from pdrjax.pdr.fusion import fuse_heading
+from pdrjax.pdr.heading import gyro_attitude, magnetic_heading, tilt_from_gravity
+from pdrjax.pdr.step_length import step_lengths
+from pdrjax.pdr.steps import Steps, detect_steps
+from pdrjax.pdr.trajectory import closed_loop_error_percent, dead_reckon
+from pdrjax.types import Recording
+
+__all__ = ["SCHEMES", "PdrParams", "PdrResult", "run"]
+
+Scheme = Literal["uncalibrated", "initial", "online", "gyro_only", "mag_only"]
+SCHEMES = ("uncalibrated", "initial", "online", "gyro_only", "mag_only")
+
+
+class PdrParams(eqx.Module):
+    """Continuous parameters of the pipeline (all traced).
+
+    ``tau`` = 0.28 makes the simulator's default gait (0.7 m steps, 3.2 m/s² vertical swing amplitude)
+    come out right with p = ½; fit it to your recordings. α, β, λ are not given by the paper.
+    """
+
+    tau: Float[ArrayLike, ""] = 0.28
+    exponent: Float[ArrayLike, ""] = 0.5
+    alpha: Float[ArrayLike, ""] = 0.8
+    beta: Float[ArrayLike, ""] = 0.2
+    lam: Float[ArrayLike, ""] = 0.35
+    threshold_mps2: Float[ArrayLike, ""] = 0.2
+    min_interval_s: Float[ArrayLike, ""] = 0.35
+    declination_rad: Float[ArrayLike, ""] = 0.0
+    bias_process_std_uT: Float[ArrayLike, ""] = 0.01
+    bias_measurement_std_uT: Float[ArrayLike, ""] = 0.7
+
+
+class PdrResult(eqx.Module):
+    """Output of `run`.
+
+    Attributes:
+        positions_m: ``(S, 2)`` (east, north) after each step, m; the last row is the end point.
+        heading_rad: ``(S,)`` heading used for each step.
+        lengths_m: ``(S,)`` step lengths.
+        steps: the detected `Steps`.
+        fused: ``(S,)`` where Eq. 33's fusion case applied.
+        closed_loop_percent: ``()`` end-to-start distance in % of the distance walked.
+        fit: the `EllipsoidFit` of the calibration phase (its ``ok`` says whether it could be used).
+    """
+
+    positions_m: Float[Array, "S 2"]
+    heading_rad: Float[Array, " S"]
+    lengths_m: Float[Array, " S"]
+    steps: Steps
+    fused: Bool[Array, " S"]
+    closed_loop_percent: Float[Array, ""]
+    fit: EllipsoidFit
+
+
+def _masked_mean(x: Array, mask: Array) -> Array:
+    weights = mask.astype(x.dtype)[:, None]
+    return jnp.sum(x * weights, axis=0) / jnp.maximum(jnp.sum(weights), 1.0)
+
+
+def run(
+    recording: Recording, params: PdrParams | None = None, scheme: Scheme = "online", max_steps: int = 1024
+) -> PdrResult:
+    """Run the PDR pipeline on one recording with one of the schemes (see the module docstring)."""
+    if scheme not in SCHEMES:
+        raise ValueError(f"run: scheme must be one of {SCHEMES}, got {scheme!r}")
+    params = PdrParams() if params is None else params
+    dtype = recording.acc.dtype
+    dt = 1.0 / recording.fs
+    still, walk = recording.still & recording.valid, recording.walk & recording.valid
+    # Only the still phase before the walk aligns the sensor.
+    first_walk = jnp.argmax(walk)
+    still = still & (jnp.arange(still.shape[0]) < first_walk)
+
+    fit = fit_ellipsoid(recording.mag, mask=recording.calibration & recording.valid, throw=False)
+    if scheme == "uncalibrated":
+        field = recording.mag
+    else:
+        field = fit.correct(recording.mag)
+        if scheme == "online":
+            track = track_residual_bias(
+                jnp.where(fit.ok, field, recording.mag),
+                reference_field=fit.field,
+                process_std_uT=params.bias_process_std_uT,
+                measurement_std_uT=params.bias_measurement_std_uT,
+                mask=walk,
+            )
+            field = track.corrected_uT
+
+    gyro_bias = _masked_mean(recording.gyr, still)
+    roll0, pitch0 = tilt_from_gravity(_masked_mean(recording.acc, still))
+    heading0 = magnetic_heading(_masked_mean(field, still), roll0, pitch0, params.declination_rad)
+    initial = geometry.quat_from_euler(roll0, pitch0, heading0)
+    attitude = gyro_attitude(initial, recording.gyr, dt, gyro_bias, start_index=first_walk)
+
+    steps = detect_steps(
+        recording.acc,
+        fs=recording.fs,
+        threshold_mps2=params.threshold_mps2,
+        min_interval_s=params.min_interval_s,
+        mask=walk,
+        max_steps=max_steps,
+    )
+    lengths = step_lengths(steps, tau=params.tau, exponent=params.exponent)
+    at_steps = attitude[steps.index]
+    roll, pitch, _ = geometry.quat_to_euler(at_steps)
+    gyro_heading = geometry.heading_from_quat(at_steps)
+    mag_heading = magnetic_heading(field[steps.index], roll, pitch, params.declination_rad)
+    gyro_at_start = geometry.heading_from_quat(attitude[first_walk])
+
+    if scheme == "gyro_only":
+        heading, fused = gyro_heading, jnp.zeros_like(steps.mask)
+    elif scheme == "mag_only":
+        heading, fused = mag_heading, steps.mask
+    else:
+        heading, fused = fuse_heading(
+            gyro_heading,
+            mag_heading,
+            steps.mask,
+            heading0,
+            gyro_at_start,
+            heading0,
+            alpha=params.alpha,
+            beta=params.beta,
+            lam=params.lam,
+        )
+    start = jnp.zeros(2, dtype)
+    positions = dead_reckon(lengths, heading, steps.mask, start)
+    return PdrResult(
+        positions_m=positions,
+        heading_rad=heading,
+        lengths_m=lengths,
+        steps=steps,
+        fused=fused,
+        closed_loop_percent=closed_loop_error_percent(positions, lengths, steps.mask, start),
+        fit=fit,
+    )
