@@ -1,0 +1,147 @@
+import jax
+import jax.numpy as jnp
+import jax.random as jr
+import numpy as np
+import pytest
+
+from pdrjax import geometry
+from pdrjax.magnetics import ErrorRanges
+from pdrjax.pdr import (
+    closed_loop_error_percent,
+    dead_reckon,
+    detect_steps,
+    fuse_heading,
+    gyro_attitude,
+    magnetic_heading,
+    run,
+    step_lengths,
+    tilt_from_gravity,
+)
+from pdrjax.sim import IDEAL, Scenario, simulate
+from pdrjax.sim.environment import CHONGQING_DECLINATION_RAD, earth_field
+
+G = 9.80665
+
+
+def random_tilts(num=200, seed=0):
+    rng = np.random.default_rng(seed)
+    return (
+        jnp.asarray(rng.uniform(-1.2, 1.2, num)),
+        jnp.asarray(rng.uniform(-1.2, 1.2, num)),
+        jnp.asarray(rng.uniform(-np.pi, np.pi, num)),
+    )
+
+
+def test_tilt_from_gravity_recovers_roll_and_pitch():
+    roll, pitch, heading = random_tilts()
+    q = geometry.quat_from_euler(roll, pitch, heading)
+    f_body = geometry.quat_rotate(
+        geometry.quat_conjugate(q), jnp.broadcast_to(jnp.array([0.0, 0.0, G]), (200, 3))
+    )
+    r, p = tilt_from_gravity(f_body)
+    np.testing.assert_allclose(r, roll, atol=1e-12)
+    np.testing.assert_allclose(p, pitch, atol=1e-12)
+
+
+def test_tilt_compensation_recovers_heading_for_random_roll_and_pitch():
+    roll, pitch, heading = random_tilts(seed=1)
+    q = geometry.quat_from_euler(roll, pitch, heading)
+    field_nav = earth_field(50.2, 0.81, CHONGQING_DECLINATION_RAD)
+    field_body = geometry.quat_rotate(geometry.quat_conjugate(q), jnp.broadcast_to(field_nav, (200, 3)))
+    psi = magnetic_heading(field_body, roll, pitch, CHONGQING_DECLINATION_RAD)
+    np.testing.assert_allclose(geometry.angle_diff(psi, heading), 0.0, atol=1e-12)
+
+
+def test_gyro_attitude_holds_until_start_then_integrates_a_constant_rate_exactly():
+    omega = jnp.array([0.0, 0.0, 0.3])
+    gyr = jnp.broadcast_to(omega, (101, 3))
+    start = geometry.quat_from_euler(0.0, 0.0, 0.2)
+    attitude = gyro_attitude(start, gyr, 0.01, jnp.zeros(3), start_index=50)
+    np.testing.assert_allclose(attitude[:51], jnp.broadcast_to(start, (51, 4)), atol=0)
+    # 50 steps of 0.01 s at 0.3 rad/s about up: heading decreases by 0.15 rad.
+    np.testing.assert_allclose(geometry.heading_from_quat(attitude[100]), 0.2 - 0.15, atol=1e-12)
+
+
+def test_fusion_cases_and_wrapping():
+    kwargs = dict(alpha=0.8, beta=0.2, lam=0.35)
+    mask = jnp.ones(3, bool)
+    # Magnetic and gyro headings agree and change alike: fused, and equal to both.
+    gyro = jnp.array([0.1, 0.2, 0.3])
+    heading, fused = fuse_heading(gyro, gyro, mask, 0.0, 0.0, 0.0, **kwargs)
+    np.testing.assert_allclose(heading, gyro, atol=1e-12)
+    assert bool(jnp.all(fused))
+    # A magnetic jump larger than the gyro change: the gyro propagates (Eq. 33, second case).
+    heading, fused = fuse_heading(gyro, jnp.array([0.1, 1.5, 0.3]), mask, 0.0, 0.0, 0.0, **kwargs)
+    assert not bool(fused[1])
+    np.testing.assert_allclose(heading[1], 0.2, atol=1e-12)
+    # Across the ±π seam: headings near π and −π are 0.02 rad apart, not 2π.
+    near_pi = jnp.array([np.pi - 0.01, -np.pi + 0.01, -np.pi + 0.03])
+    heading, fused = fuse_heading(near_pi, near_pi, mask, np.pi - 0.03, np.pi - 0.03, np.pi - 0.03, **kwargs)
+    np.testing.assert_allclose(geometry.angle_diff(heading, near_pi), 0.0, atol=1e-12)
+    assert bool(jnp.all(fused))
+
+
+def test_step_length_is_tau_times_root_of_the_swing():
+    fs, cadence, amplitude = 100.0, 2.0, 1.5
+    t = np.arange(1000) / fs
+    acc = np.stack([np.zeros(1000), np.zeros(1000), G + amplitude * np.cos(2 * np.pi * cadence * t)], axis=1)
+    steps = detect_steps(acc, fs=fs, cutoff_hz=8.0)
+    lengths = np.asarray(step_lengths(steps, tau=0.5))[np.asarray(steps.mask)]
+    # Full swing 2A within every step after the first (the 8 Hz filter passes 2 Hz with < 0.1 % loss).
+    np.testing.assert_allclose(lengths[1:], 0.5 * np.sqrt(2 * amplitude), rtol=2e-3)
+    weinberg = np.asarray(step_lengths(steps, tau=0.5, exponent=0.25))[np.asarray(steps.mask)]
+    np.testing.assert_allclose(weinberg[1:], 0.5 * (2 * amplitude) ** 0.25, rtol=2e-3)
+
+
+def test_dead_reckoning_of_a_square_closes():
+    lengths = jnp.ones(8)
+    heading = jnp.repeat(jnp.array([0.0, np.pi / 2, np.pi, -np.pi / 2]), 2)
+    mask = jnp.ones(8, bool)
+    positions = dead_reckon(lengths, heading, mask, jnp.zeros(2))
+    np.testing.assert_allclose(positions[1], [0.0, 2.0], atol=1e-12)  # north first (Eq. 34: N += S cos ψ)
+    np.testing.assert_allclose(positions[3], [2.0, 2.0], atol=1e-12)  # then east
+    np.testing.assert_allclose(
+        closed_loop_error_percent(positions, lengths, mask, jnp.zeros(2)), 0.0, atol=1e-12
+    )
+
+
+def test_a_walk_with_perfect_sensors_closes():
+    # Perfect inertial sensors and a magnetometer with hard iron only: a soft-iron D leaves a rotation
+    # A·D between calibrated and body axes that no magnitude-only calibration can see (about a degree
+    # here, 0.7 % closed-loop error on this lap), so it is switched off for this known-answer test.
+    no_soft_iron = ErrorRanges(
+        scale_factor=0.0, non_orthogonality_rad=0.0, soft_iron_diagonal=0.0, soft_iron_coupling=0.0
+    )
+    scenario = Scenario(
+        sensors=IDEAL, error_ranges=no_soft_iron, disturbance_scale=0.0, drift_std_uT=0.0, walk_offset_uT=0.0
+    )
+    recording, _ = simulate(scenario, key=jr.PRNGKey(3))
+    for scheme in ["gyro_only", "online"]:
+        result = run(recording, scheme=scheme)
+        # Perfect sensors: the only errors are the step-length model and the end of the lap (the last
+        # step after the final detection), well under 1 % of 350 m.
+        assert float(result.closed_loop_percent) < 0.5, (scheme, float(result.closed_loop_percent))
+
+
+def test_three_schemes_rank_as_the_papers_on_a_simulated_walk():
+    recording, _ = simulate(key=jr.PRNGKey(0))
+    errors = {
+        s: float(run(recording, scheme=s).closed_loop_percent) for s in ["uncalibrated", "initial", "online"]
+    }
+    assert errors["uncalibrated"] > errors["initial"] > errors["online"], errors
+
+
+def test_run_vmaps_over_walks():
+    scenario = Scenario(calibration_s=15.0, still_s=5.0, walk_s=60.0)
+    keys = jr.split(jr.PRNGKey(4), 2)
+    recordings, _ = jax.vmap(lambda k: simulate(scenario, key=k))(keys)
+    batched = jax.vmap(lambda r: run(r, scheme="online").closed_loop_percent)(recordings)
+    for i in range(2):
+        single = run(jax.tree.map(lambda x, i=i: x[i], recordings), scheme="online").closed_loop_percent
+        np.testing.assert_allclose(batched[i], single, rtol=1e-9)
+
+
+def test_unknown_scheme_raises():
+    recording, _ = simulate(Scenario(calibration_s=10.0, still_s=2.0, walk_s=20.0), key=jr.PRNGKey(5))
+    with pytest.raises(ValueError, match="scheme must be one of"):
+        run(recording, scheme="magic")
