@@ -1,10 +1,18 @@
-"""Work-arounds for the JAX releases pdrjax runs on; applied once, when pdrjax is imported."""
+"""Small platform helpers: tracing checks, and work-arounds for the JAX releases pdrjax runs on."""
 
 from __future__ import annotations
 
 import importlib.metadata
 import os
 import re
+
+import jax
+
+
+def is_traced(*values) -> bool:
+    """True if any value is a JAX tracer (inside jit/vmap/grad): value checks must then be skipped and
+    problems reported as data (result codes) instead of exceptions."""
+    return any(isinstance(v, jax.core.Tracer) for v in values)
 
 
 def avoid_lapack_pool_deadlock() -> str | None:

@@ -31,6 +31,8 @@ import numpy as np
 import optimistix as optx
 from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
+from pdrjax._platform import is_traced
+
 __all__ = ["EllipsoidFit", "FitResult", "fit_ellipsoid"]
 
 NUM_PARAMETERS = 9
@@ -384,10 +386,6 @@ def _fit_core(
 _fit_jit = eqx.filter_jit(_fit_core)
 
 
-def _is_traced(*values) -> bool:
-    return any(isinstance(v, jax.core.Tracer) for v in values)
-
-
 def _check_concrete(samples: np.ndarray, mask: np.ndarray, reference_field) -> None:
     """Value checks on concrete input: raise what would otherwise become a result code."""
     bad_rows = np.flatnonzero(mask & ~np.all(np.isfinite(samples), axis=-1))
@@ -478,7 +476,7 @@ def fit_ellipsoid(
         # optimistix's Levenberg-Marquardt mixes a float64 step size into a lower-precision problem when
         # x64 is on (a dtype mismatch inside lineax); fit in float64 and hand back the caller's dtype.
         samples, reference = samples.astype(jnp.float64), reference.astype(jnp.float64)
-    concrete = not _is_traced(samples, mask, reference_field)
+    concrete = not is_traced(samples, mask, reference_field)
     if concrete and throw:
         _check_concrete(np.asarray(samples), np.asarray(mask), reference_field)
     fit = _fit_jit(

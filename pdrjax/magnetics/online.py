@@ -42,6 +42,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
+from pdrjax._platform import is_traced
 from pdrjax.filters import DEFAULT_SCHEME, AdditiveNoiseModel, FilterResult, SigmaPointScheme, ukf_filter
 
 __all__ = ["BiasTrack", "residual_bias_model", "track_residual_bias"]
@@ -343,10 +344,6 @@ def _track(
 _track_jit = eqx.filter_jit(_track)
 
 
-def _is_traced(*values) -> bool:
-    return any(isinstance(v, jax.core.Tracer) for v in values)
-
-
 def track_residual_bias(
     corrected_mag: Float[ArrayLike, "T 3"],
     *,
@@ -426,7 +423,7 @@ def track_residual_bias(
     for name, value in scalars.items():
         if jnp.shape(value) != ():
             raise ValueError(f"track_residual_bias: {name} must be a scalar, got shape {jnp.shape(value)}")
-        if not _is_traced(value):
+        if not is_traced(value):
             v = float(np.asarray(value))
             if not np.isfinite(v) or v < 0 or (v == 0 and name in ("reference_field", "measurement_std_uT")):
                 raise ValueError(f"track_residual_bias: {name} must be finite and positive, got {v}")

@@ -24,6 +24,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
+from pdrjax._platform import is_traced
 from pdrjax.pdr.filtering import butter2_lowpass, filtfilt
 
 __all__ = ["Steps", "detect_steps"]
@@ -167,12 +168,12 @@ def detect_steps(
     if mask.shape != acc.shape[:1]:
         raise ValueError(f"detect_steps: mask must have shape ({acc.shape[0]},), got {mask.shape}")
     values = [fs, cutoff_hz, threshold_mps2, window_s, min_interval_s, delay_s]
-    if not any(isinstance(v, jax.core.Tracer) for v in (fs, cutoff_hz)):
+    if not is_traced(fs, cutoff_hz):
         if not float(fs) > 0:
             raise ValueError(f"detect_steps: fs must be positive, got {float(fs)}")
         if not 0 < float(cutoff_hz) < float(fs) / 2:
             raise ValueError(f"detect_steps: cutoff_hz must lie in (0, fs/2), got {float(cutoff_hz)}")
-    if not isinstance(min_interval_s, jax.core.Tracer) and float(min_interval_s) < 0:
+    if not is_traced(min_interval_s) and float(min_interval_s) < 0:
         raise ValueError(f"detect_steps: min_interval_s must be non-negative, got {float(min_interval_s)}")
     return _detect_jit(
         acc,

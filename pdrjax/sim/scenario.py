@@ -17,6 +17,7 @@ import jax.random as jr
 from jaxtyping import Array, ArrayLike, Float
 
 from pdrjax import geometry
+from pdrjax._platform import is_traced
 from pdrjax.magnetics import ErrorRanges, sample_errors
 from pdrjax.sim.environment import (
     CHONGQING_DECLINATION_RAD,
@@ -135,31 +136,26 @@ def _check_values(scenario: Scenario) -> None:
         "field_intensity_uT": scenario.field_intensity_uT,
     }
     for name, value in checks.items():
-        if isinstance(value, jax.core.Tracer):
+        if is_traced(value):
             continue
         if not float(value) > 0:
             raise ValueError(f"simulate: {name} must be positive, got {float(value)}")
     for name in ("step_length_cv", "surge", "bounce_m", "sway_m"):
         value = getattr(scenario.gait, name)
-        if not isinstance(value, jax.core.Tracer) and float(value) < 0:
+        if not is_traced(value) and float(value) < 0:
             raise ValueError(f"simulate: gait.{name} must be non-negative, got {float(value)}")
     for name in ("walk_offset_uT", "drift_std_uT"):
         value = getattr(scenario, name)
-        if not isinstance(value, jax.core.Tracer) and float(value) < 0:
+        if not is_traced(value) and float(value) < 0:
             raise ValueError(f"simulate: {name} must be non-negative, got {float(value)}")
     length = scenario.route.length_m
-    if not isinstance(length, jax.core.Tracer) and not isinstance(
-        scenario.gait.step_length_m, jax.core.Tracer
-    ):
+    if not is_traced(length, scenario.gait.step_length_m):
         if float(length) < float(scenario.gait.step_length_m):
             raise ValueError(
                 f"simulate: the route ({float(length):.2f} m) is shorter than one step "
                 f"({float(scenario.gait.step_length_m):.2f} m)"
             )
-    if (
-        not isinstance(scenario.gait.cadence_hz, jax.core.Tracer)
-        and float(scenario.gait.cadence_hz) > scenario.fs / 4
-    ):
+    if not is_traced(scenario.gait.cadence_hz) and float(scenario.gait.cadence_hz) > scenario.fs / 4:
         raise ValueError(
             f"simulate: fs={scenario.fs} Hz is too low for a cadence of {float(scenario.gait.cadence_hz)} steps/s; "
             "use at least 4 samples per step"
