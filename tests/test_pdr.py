@@ -1,3 +1,4 @@
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import jax.random as jr
@@ -7,6 +8,7 @@ import pytest
 from pdrjax import geometry
 from pdrjax.magnetics import ErrorRanges
 from pdrjax.pdr import (
+    PdrParams,
     closed_loop_error_percent,
     dead_reckon,
     detect_steps,
@@ -145,3 +147,19 @@ def test_unknown_scheme_raises():
     recording, _ = simulate(Scenario(calibration_s=10.0, still_s=2.0, walk_s=20.0), key=jr.PRNGKey(5))
     with pytest.raises(ValueError, match="scheme must be one of"):
         run(recording, scheme="magic")
+
+
+def test_recordings_the_pipeline_cannot_use_raise_clear_errors():
+    recording, _ = simulate(Scenario(calibration_s=10.0, still_s=2.0, walk_s=20.0), key=jr.PRNGKey(6))
+    no_still = eqx.tree_at(lambda r: r.still, recording, jnp.zeros_like(recording.still))
+    with pytest.raises(ValueError, match="no still phase"):
+        run(no_still)
+    no_calibration = eqx.tree_at(lambda r: r.calibration, recording, jnp.zeros_like(recording.calibration))
+    with pytest.raises(ValueError, match="too short to fit"):
+        run(no_calibration, scheme="initial")
+    assert float(run(no_calibration, scheme="gyro_only").closed_loop_percent) >= 0.0
+    no_walk = eqx.tree_at(lambda r: r.walk, recording, jnp.zeros_like(recording.walk))
+    with pytest.raises(ValueError, match="no walk phase"):
+        run(no_walk)
+    with pytest.raises(ValueError, match="no steps were detected"):
+        run(recording, PdrParams(threshold_mps2=50.0))

@@ -19,10 +19,12 @@ from typing import Literal
 
 import equinox as eqx
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, ArrayLike, Bool, Float
 
 from pdrjax import geometry
-from pdrjax.magnetics import EllipsoidFit, fit_ellipsoid, track_residual_bias
+from pdrjax._platform import is_traced
+from pdrjax.magnetics import NUM_PARAMETERS, EllipsoidFit, fit_ellipsoid, track_residual_bias
 from pdrjax.pdr.fusion import fuse_heading
 from pdrjax.pdr.heading import gyro_attitude, magnetic_heading, tilt_from_gravity
 from pdrjax.pdr.step_length import step_lengths
@@ -82,13 +84,44 @@ def _masked_mean(x: Array, mask: Array) -> Array:
     return jnp.sum(x * weights, axis=0) / jnp.maximum(jnp.sum(weights), 1.0)
 
 
+def _check_recording(recording: Recording, scheme: str) -> None:
+    """Clear errors for recordings the pipeline cannot use (concrete input only)."""
+    walk = np.asarray(recording.walk & recording.valid)
+    if not walk.any():
+        raise ValueError("run: the recording has no walk phase (recording.walk is all False)")
+    first_walk = int(np.argmax(walk))
+    still = np.asarray(recording.still & recording.valid)[:first_walk]
+    if still.sum() < 2:
+        raise ValueError(
+            "run: the recording has no still phase before the walk; the gyro bias and the initial tilt "
+            "are estimated there (mark at least a second of rest in recording.still)"
+        )
+    if scheme in ("initial", "online", "mag_only"):
+        calibration = int(np.asarray(recording.calibration & recording.valid).sum())
+        if calibration < NUM_PARAMETERS:
+            raise ValueError(
+                f"run: the calibration phase has {calibration} samples, too short to fit the magnetometer "
+                f"(at least {NUM_PARAMETERS}, in practice tens of seconds of rotation); use scheme='uncalibrated' "
+                "or 'gyro_only', or record a calibration"
+            )
+
+
 def run(
     recording: Recording, params: PdrParams | None = None, scheme: Scheme = "online", max_steps: int = 1024
 ) -> PdrResult:
-    """Run the PDR pipeline on one recording with one of the schemes (see the module docstring)."""
+    """Run the PDR pipeline on one recording with one of the schemes (see the module docstring).
+
+    Raises:
+        ValueError: an unknown scheme; on concrete input also a recording without a walk, without a still
+            phase before it, with a calibration phase too short to fit (magnetometer schemes), or in
+            which no step is detected. Under jit/vmap these show as ``fit.ok`` False or zero steps.
+    """
     if scheme not in SCHEMES:
         raise ValueError(f"run: scheme must be one of {SCHEMES}, got {scheme!r}")
     params = PdrParams() if params is None else params
+    concrete = not is_traced(recording.acc, recording.still, recording.walk, recording.calibration)
+    if concrete:
+        _check_recording(recording, scheme)
     dtype = recording.acc.dtype
     dt = 1.0 / recording.fs
     still, walk = recording.still & recording.valid, recording.walk & recording.valid
@@ -100,11 +133,15 @@ def run(
     if scheme == "uncalibrated":
         field = recording.mag
     else:
-        field = fit.correct(recording.mag)
+        # A failed fit (flagged in result.fit) falls back to the raw readings rather than NaN.
+        field = jnp.where(fit.ok, fit.correct(recording.mag), recording.mag)
         if scheme == "online":
             track = track_residual_bias(
-                jnp.where(fit.ok, field, recording.mag),
-                reference_field=fit.field,
+                field,
+                # Without a fit, the mean magnitude stands in (the result is flagged by fit.ok anyway).
+                reference_field=jnp.where(
+                    fit.ok, fit.field, jnp.mean(jnp.linalg.norm(recording.mag, axis=-1))
+                ),
                 process_std_uT=params.bias_process_std_uT,
                 measurement_std_uT=params.bias_measurement_std_uT,
                 mask=walk,
@@ -125,6 +162,11 @@ def run(
         mask=walk,
         max_steps=max_steps,
     )
+    if concrete and int(steps.num_steps) == 0:
+        raise ValueError(
+            "run: no steps were detected during the walk; check recording.walk and the step thresholds "
+            f"(threshold_mps2={float(params.threshold_mps2)}, min_interval_s={float(params.min_interval_s)})"
+        )
     lengths = step_lengths(steps, tau=params.tau, exponent=params.exponent)
     at_steps = attitude[steps.index]
     roll, pitch, _ = geometry.quat_to_euler(at_steps)
