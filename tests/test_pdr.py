@@ -163,3 +163,23 @@ def test_recordings_the_pipeline_cannot_use_raise_clear_errors():
         run(no_walk)
     with pytest.raises(ValueError, match="no steps were detected"):
         run(recording, PdrParams(threshold_mps2=50.0))
+
+
+def test_new_parameter_values_do_not_recompile(monkeypatch):
+    """Every continuous PDR parameter is traced: a second run with other values reuses the traces."""
+    from pdrjax.magnetics import online as online_module
+    from pdrjax.pdr import steps as steps_module
+
+    monkeypatch.setattr(
+        steps_module,
+        "_detect_jit",
+        eqx.filter_jit(eqx.debug.assert_max_traces(steps_module._detect, max_traces=1)),
+    )
+    monkeypatch.setattr(
+        online_module,
+        "_track_jit",
+        eqx.filter_jit(eqx.debug.assert_max_traces(online_module._track, max_traces=1)),
+    )
+    recording, _ = simulate(Scenario(calibration_s=10.0, still_s=2.0, walk_s=20.0), key=jr.PRNGKey(7))
+    run(recording, scheme="online")
+    run(recording, PdrParams(tau=0.3, alpha=0.6, beta=0.4, lam=0.2, threshold_mps2=0.3), scheme="online")
