@@ -50,6 +50,7 @@ __all__ = [
     "quat_normalize",
     "quat_propagate",
     "quat_rotate",
+    "quat_slerp",
     "quat_to_euler",
     "quat_to_matrix",
     "quat_to_rotvec",
@@ -478,6 +479,21 @@ def circular_mean(
 
 
 # ---------------------------------------------------------------------------------------------- random
+
+
+def quat_slerp(
+    q0: Float[ArrayLike, "... 4"], q1: Float[ArrayLike, "... 4"], u: Float[ArrayLike, " N"]
+) -> Float[Array, "N 4"]:
+    """Geodesic interpolation between unit quaternions at fractions ``u`` in [0, 1], ``(N, 4)``.
+
+    ``q0 ⊗ exp(u · log(q0* ⊗ q1))``: constant angular rate from ``q0`` (u = 0) to ``q1`` (u = 1) along the
+    shorter arc. ``q0``, ``q1`` are ``(4,)`` or ``(N, 4)``.
+    """
+    u = _float(u)
+    q0 = jnp.broadcast_to(jnp.asarray(q0, u.dtype), (*u.shape, 4))
+    q1 = jnp.broadcast_to(jnp.asarray(q1, u.dtype), (*u.shape, 4))
+    delta = quat_to_rotvec(quat_multiply(quat_conjugate(q0), q1))
+    return quat_multiply(q0, quat_from_rotvec(u[:, None] * delta))
 
 
 def random_quaternion(*, key: PRNGKeyArray, shape: Sequence[int] = ()) -> Float[Array, "*shape 4"]:

@@ -12,6 +12,7 @@ import pytest
 import scipy.linalg
 import scipy.stats
 
+from pdrjax.filters.linalg import unpack_symmetric3
 from pdrjax.magnetics import FitResult, fit_ellipsoid, sample_errors, undistort
 from pdrjax.magnetics import ellipsoid as ellipsoid_module
 
@@ -378,7 +379,7 @@ def test_analytic_jacobian_matches_forward_mode_of_the_plain_residual():
     params = jnp.array([0.1, -0.2, 0.05, 1.1, 0.9, 1.05, 0.03, -0.02, 0.04])
 
     def plain(p, u, w):
-        shape = ellipsoid_module._symmetric(p[3:])
+        shape = unpack_symmetric3(p[3:])
         return w * (jnp.linalg.norm((u - p[None, :3]) @ shape, axis=-1) - 1.0)
 
     for argnum in range(3):

@@ -648,3 +648,15 @@ def test_float32_without_x64():
         [sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120
     )
     assert result.returncode == 0, result.stderr
+
+
+def test_quat_slerp_is_the_constant_rate_geodesic():
+    q0 = geometry.quat_from_euler(0.1, -0.2, 0.3)
+    q1 = geometry.quat_from_euler(-0.4, 0.5, 2.0)
+    u = jnp.linspace(0.0, 1.0, 11)
+    path = geometry.quat_slerp(q0, q1, u)
+    np.testing.assert_allclose(geometry.quat_to_matrix(path[0]), geometry.quat_to_matrix(q0), atol=1e-12)
+    np.testing.assert_allclose(geometry.quat_to_matrix(path[-1]), geometry.quat_to_matrix(q1), atol=1e-12)
+    # Equal fractions give equal rotation angles between consecutive points (constant rate).
+    steps = geometry.quat_to_rotvec(geometry.quat_multiply(geometry.quat_conjugate(path[:-1]), path[1:]))
+    np.testing.assert_allclose(jnp.linalg.norm(steps, axis=1), jnp.linalg.norm(steps[0]), atol=1e-12)

@@ -6,7 +6,36 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float
 
-__all__ = ["safe_cholesky", "symmetrize"]
+__all__ = [
+    "PACKED_COLS",
+    "PACKED_ROWS",
+    "pack_symmetric3",
+    "safe_cholesky",
+    "symmetrize",
+    "unpack_symmetric3",
+]
+
+
+# Order of the 6 free entries of a symmetric 3x3 matrix (xx, yy, zz, xy, xz, yz), used for packed
+# covariances and for the ellipsoid's shape parameters.
+PACKED_ROWS = (0, 1, 2, 0, 0, 1)
+PACKED_COLS = (0, 1, 2, 1, 2, 2)
+
+
+def unpack_symmetric3(packed: Float[Array, "... 6"]) -> Float[Array, "... 3 3"]:
+    """``(..., 6)`` entries (xx, yy, zz, xy, xz, yz) -> symmetric ``(..., 3, 3)``.
+
+    Built by stacking (no scatter), which stays cheap under vmap and jacfwd.
+    """
+    xx, yy, zz, xy, xz, yz = jnp.unstack(packed, axis=-1)
+    return jnp.stack(
+        [jnp.stack([xx, xy, xz], -1), jnp.stack([xy, yy, yz], -1), jnp.stack([xz, yz, zz], -1)], -2
+    )
+
+
+def pack_symmetric3(matrix: Float[Array, "... 3 3"]) -> Float[Array, "... 6"]:
+    """Symmetric ``(..., 3, 3)`` -> its ``(..., 6)`` free entries (inverse of `unpack_symmetric3`)."""
+    return matrix[..., PACKED_ROWS, PACKED_COLS]
 
 
 def symmetrize(matrix: Float[Array, "... n n"]) -> Float[Array, "... n n"]:

@@ -32,6 +32,7 @@ import optimistix as optx
 from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
 from pdrjax._platform import is_traced
+from pdrjax.filters.linalg import pack_symmetric3, unpack_symmetric3
 
 __all__ = ["EllipsoidFit", "FitResult", "fit_ellipsoid"]
 
@@ -39,10 +40,6 @@ NUM_PARAMETERS = 9
 """An ellipsoid has 9 parameters: the centre (3) and a symmetric shape matrix (6)."""
 
 _COVERAGE_CELLS = 96
-
-# Order of the 6 free entries of a symmetric 3x3 matrix, used for parameters and covariances.
-_SYM_ROWS = (0, 1, 2, 0, 0, 1)
-_SYM_COLS = (0, 1, 2, 1, 2, 2)
 
 
 class FitResult(eqx.Enumeration):
@@ -140,20 +137,6 @@ class EllipsoidFit(eqx.Module):
 # pieces of the fit
 
 
-def _symmetric(entries: Array) -> Array:
-    """(6,) entries in the order (xx, yy, zz, xy, xz, yz) -> symmetric (3, 3).
-
-    Built by stacking (a gather-free, scatter-free form that stays cheap under vmap and jacfwd).
-    """
-    xx, yy, zz, xy, xz, yz = (entries[i] for i in range(6))
-    return jnp.stack([jnp.stack([xx, xy, xz]), jnp.stack([xy, yy, yz]), jnp.stack([xz, yz, zz])])
-
-
-def _entries(matrix: Array) -> Array:
-    """Symmetric (3, 3) -> its (6,) free entries (inverse of `_symmetric`)."""
-    return matrix[_SYM_ROWS, _SYM_COLS]
-
-
 def _safe_norm(x: Array) -> Array:
     """Euclidean norm over the last axis with a finite gradient at zero (the "double where")."""
     squared = jnp.sum(x * x, axis=-1)
@@ -169,7 +152,7 @@ def _apply(matrix: Array, vectors: Array) -> Array:
 
 def _radial_parts(params: Array, u: Array) -> tuple[Array, Array, Array, Array]:
     """``d = u − c``, ``z = S d``, ``|z|`` and a division-safe ``|z|`` for the radial residual."""
-    centre, shape = params[:3], _symmetric(params[3:])
+    centre, shape = params[:3], unpack_symmetric3(params[3:])
     d = u - centre[None, :]
     z = _apply(shape, d)
     norm = _safe_norm(z)
@@ -183,7 +166,7 @@ def _radial_jacobian(params: Array, u: Array, weights: Array) -> Array:
     ``∂|z|/∂S_jj = z_j d_j / |z|`` and ``∂|z|/∂S_jk = (z_j d_k + z_k d_j) / |z|`` for j ≠ k.
     """
     d, z, norm, safe = _radial_parts(params, u)
-    shape = _symmetric(params[3:])
+    shape = unpack_symmetric3(params[3:])
     columns = [-_apply(shape, z)[:, i] for i in range(3)]
     columns += [z[:, i] * d[:, i] for i in range(3)]
     columns += [z[:, j] * d[:, k] + z[:, k] * d[:, j] for j, k in ((0, 1), (0, 2), (1, 2))]
@@ -229,7 +212,7 @@ def _algebraic_start(u: Array, weights: Array) -> Array:
     # A relative jitter keeps degenerate (planar) sample sets finite; those are flagged elsewhere.
     ridge = eps * jnp.trace(gram) * jnp.eye(NUM_PARAMETERS, dtype=u.dtype)
     theta = jnp.linalg.solve(gram + ridge, design.T @ weights)
-    quadric, linear = _symmetric(theta[:6]), theta[6:]
+    quadric, linear = unpack_symmetric3(theta[:6]), theta[6:]
     centre = -jnp.linalg.solve(quadric + eps * jnp.eye(3, dtype=u.dtype), linear)
     level = 1.0 + centre @ quadric @ centre
     eigenvalues, eigenvectors = jnp.linalg.eigh(quadric / level)
@@ -238,16 +221,16 @@ def _algebraic_start(u: Array, weights: Array) -> Array:
     )
     root = jnp.sqrt(jnp.where(is_ellipsoid, eigenvalues, 1.0))
     shape = (eigenvectors * root[None, :]) @ eigenvectors.T
-    start = jnp.concatenate([centre, _entries(shape)])
-    sphere = jnp.concatenate([jnp.zeros(3, u.dtype), _entries(jnp.eye(3, dtype=u.dtype))])
+    start = jnp.concatenate([centre, pack_symmetric3(shape)])
+    sphere = jnp.concatenate([jnp.zeros(3, u.dtype), pack_symmetric3(jnp.eye(3, dtype=u.dtype))])
     return jnp.where(is_ellipsoid, start, sphere)
 
 
 def _positive_definite_gauge(params: Array) -> Array:
     """Replace S by the SPD ``(S²)^½``: the residual depends on ``S²`` only, so nothing else changes."""
-    eigenvalues, eigenvectors = jnp.linalg.eigh(_symmetric(params[3:]))
+    eigenvalues, eigenvectors = jnp.linalg.eigh(unpack_symmetric3(params[3:]))
     spd = (eigenvectors * jnp.abs(eigenvalues)[None, :]) @ eigenvectors.T
-    return jnp.concatenate([params[:3], _entries(spd)])
+    return jnp.concatenate([params[:3], pack_symmetric3(spd)])
 
 
 def _physical(params: Array, mean: Array, scale: Array, reference_field: Array, has_reference: bool) -> Array:
@@ -256,12 +239,12 @@ def _physical(params: Array, mean: Array, scale: Array, reference_field: Array, 
     ``u = (m − mean) / scale`` and ``|S (u − c)| = 1`` give ``|(S / scale)(m − (mean + scale c))| = 1``.
     """
     b = mean + scale * params[:3]
-    unit_A = _symmetric(params[3:]) / scale
+    unit_A = unpack_symmetric3(params[3:]) / scale
     if has_reference:
         field = reference_field
     else:
         field = jnp.cbrt(jnp.linalg.det(unit_A)) ** -1  # makes det(A) = 1
-    return jnp.concatenate([b, _entries(unit_A * field), field[None]])
+    return jnp.concatenate([b, pack_symmetric3(unit_A * field), field[None]])
 
 
 def _coverage(directions: Array, valid: Array) -> Array:
@@ -343,7 +326,7 @@ def _fit_core(
     to_physical = jax.jacfwd(_physical)(params, mean, scale, reference_field, has_reference)
     covariance = to_physical @ covariance_params @ to_physical.T
     physical = _physical(params, mean, scale, reference_field, has_reference)
-    b, A, field = physical[:3], _symmetric(physical[3:9]), physical[9]
+    b, A, field = physical[:3], unpack_symmetric3(physical[3:9]), physical[9]
     std = jnp.sqrt(jnp.clip(jnp.diagonal(covariance), 0.0))
     A_eigenvalues = jnp.linalg.eigvalsh(A)
 
@@ -371,7 +354,7 @@ def _fit_core(
         field=unless_bad(field),
         rms_uT=unless_bad(field * jnp.sqrt(jnp.sum(residuals**2) / count)),
         b_std=unless_bad(std[:3]),
-        A_std=unless_bad(_symmetric(std[3:9])),
+        A_std=unless_bad(unpack_symmetric3(std[3:9])),
         field_std=unless_bad(std[9]),
         covariance=unless_bad(covariance),
         num_samples=num_samples,

@@ -44,6 +44,7 @@ from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
 from pdrjax._platform import is_traced
 from pdrjax.filters import DEFAULT_SCHEME, AdditiveNoiseModel, FilterResult, SigmaPointScheme, ukf_filter
+from pdrjax.filters.linalg import PACKED_COLS, PACKED_ROWS, unpack_symmetric3
 
 __all__ = ["BiasTrack", "residual_bias_model", "track_residual_bias"]
 
@@ -155,18 +156,6 @@ class BiasTrack(eqx.Module):
 # closed-form path: the same filter written out for the 3-state, scalar-measurement case
 
 
-_PACKED_ROWS = (0, 1, 2, 0, 0, 1)
-_PACKED_COLS = (0, 1, 2, 1, 2, 2)
-
-
-def _unpack(packed: Array) -> Array:
-    """(..., 6) entries (xx, yy, zz, xy, xz, yz) -> symmetric (..., 3, 3)."""
-    xx, yy, zz, xy, xz, yz = jnp.unstack(packed, axis=-1)
-    return jnp.stack(
-        [jnp.stack([xx, xy, xz], -1), jnp.stack([xy, yy, yz], -1), jnp.stack([xz, yz, zz], -1)], -2
-    )
-
-
 def _cholesky3(p00, p11, p22, p01, p02, p12):
     """Closed-form lower Cholesky factor of a 3x3 covariance given by its scalar entries.
 
@@ -261,7 +250,7 @@ def _closed_form_filter(
         outputs = (posterior, prior, innovation, innovation_var, nis, log_likelihood, used, gated, repaired)
         return posterior, outputs
 
-    initial = (*initial_mean, *(initial_cov[i, j] for i, j in zip(_PACKED_ROWS, _PACKED_COLS, strict=True)))
+    initial = (*initial_mean, *(initial_cov[i, j] for i, j in zip(PACKED_ROWS, PACKED_COLS, strict=True)))
     per_step = (samples[:, 0], samples[:, 1], samples[:, 2], mask)
     _, (posterior, prior, innovation, innovation_var, nis, log_likelihood, used, gated, repaired) = (
         # Two steps per loop iteration let XLA fuse across steps (measured 1.3x on a 2-core CPU).
@@ -270,9 +259,9 @@ def _closed_form_filter(
     means = jnp.stack(posterior[:3], axis=-1)
     return FilterResult(
         means=means,
-        covs=_unpack(jnp.stack(posterior[3:], axis=-1)),
+        covs=unpack_symmetric3(jnp.stack(posterior[3:], axis=-1)),
         predicted_means=jnp.concatenate([initial_mean[None, :], means[:-1]]),
-        predicted_covs=_unpack(jnp.stack(prior, axis=-1)),
+        predicted_covs=unpack_symmetric3(jnp.stack(prior, axis=-1)),
         innovations=innovation[:, None],
         innovation_covs=innovation_var[:, None, None],
         nis=nis,

@@ -162,13 +162,6 @@ def _check_values(scenario: Scenario) -> None:
         )
 
 
-def _slerp(q0: Array, q1: Array, u: Array) -> Array:
-    """Geodesic interpolation between unit quaternions ``(N, 4)`` (or ``(4,)``) at fractions ``u`` (N,)."""
-    q0, q1 = jnp.broadcast_to(q0, (*u.shape, 4)), jnp.broadcast_to(q1, (*u.shape, 4))
-    delta = geometry.quat_to_rotvec(geometry.quat_multiply(geometry.quat_conjugate(q0), q1))
-    return geometry.quat_multiply(q0, geometry.quat_from_rotvec(u[:, None] * delta))
-
-
 def _calibration_attitude(scenario: Scenario, key: Array, num_samples: int, dt: float, dtype) -> Array:
     """Attitude while the unit is rotated in the air, ``(num_samples, 4)``.
 
@@ -190,7 +183,7 @@ def _calibration_attitude(scenario: Scenario, key: Array, num_samples: int, dt: 
     slot = jnp.arange(num_samples) * count // max(num_samples, 1)
     local = (jnp.arange(num_samples, dtype=dtype) * count / max(num_samples, 1)) - slot.astype(dtype)
     following = jnp.minimum(slot + 1, count - 1)
-    return _slerp(poses[slot], poses[following], smoothstep(2.0 * local - 1.0))
+    return geometry.quat_slerp(poses[slot], poses[following], smoothstep(2.0 * local - 1.0))
 
 
 def _simulate(scenario: Scenario, key: Array) -> tuple[Recording, Truth]:
@@ -218,7 +211,7 @@ def _simulate(scenario: Scenario, key: Array) -> tuple[Recording, Truth]:
     walk_attitude = geometry.quat_multiply(walk_pelvis, jnp.broadcast_to(mount, walk_pelvis.shape))
     rest_attitude = walk_attitude[0]
     u = (jnp.arange(n_trans, dtype=dtype) + 1.0) / max(n_trans, 1)
-    trans_attitude = _slerp(cal_attitude[-1], rest_attitude, smoothstep(u))
+    trans_attitude = geometry.quat_slerp(cal_attitude[-1], rest_attitude, smoothstep(u))
     attitude = jnp.concatenate(
         [cal_attitude, trans_attitude, jnp.broadcast_to(rest_attitude, (n_still, 4)), walk_attitude]
     )
