@@ -1,6 +1,22 @@
-"""Loaders for real recording formats, each returning a `pdrjax.types.Recording` and its reference."""
+"""Loaders for real recording formats, each returning a `pdrjax.types.Recording` and its reference.
 
+`pdrjax.io.streams` holds what they share: stream validation, the common clock, units and phase detection.
+"""
+
+from pdrjax.io.ipin import IpinReference as IpinReference
+from pdrjax.io.ipin import load_ipin as load_ipin
 from pdrjax.io.ipol import IpolReference as IpolReference
 from pdrjax.io.ipol import load_ipol as load_ipol
+from pdrjax.io.streams import Phases as Phases
+from pdrjax.io.streams import build_recording as build_recording
+from pdrjax.io.streams import detect_phases as detect_phases
 
-__all__ = ["IpolReference", "load_ipol"]
+__all__ = [
+    "IpinReference",
+    "IpolReference",
+    "Phases",
+    "build_recording",
+    "detect_phases",
+    "load_ipin",
+    "load_ipol",
+]

@@ -1,0 +1,205 @@
+"""Loader for IPIN competition logfiles (the LOPSI 'GetSensorData' Android app, e.g. IPIN 2023 Track 3).
+
+A logfile is ``;``-separated text, one reading per line, ``%`` comment lines in the header:
+
+- ``ACCE;AppTs;SensorTs;x;y;z;accuracy`` specific force, m/s²; ``GYRO;…`` rate, rad/s; ``MAGN;…`` field,
+  µT (already calibrated by Android);
+- ``AHRS;AppTs;SensorTs;pitch;roll;yaw;q2;q3;q4;accuracy`` Android's own orientation, degrees;
+- ``POSI;AppTs;counter;lat;lon;floor;building`` a landmark reached at that time.
+
+Other record types (WIFI, BLE4, PRES, GNSS, …) are ignored.
+
+**Clock.** ``SensorTs`` is the sensor's own clock (accurate sample intervals, so the inertial streams
+are integrated on it); ``AppTs`` is when the app read the sample, common to all streams and to the POSI
+lines. Each stream is moved onto the AppTs clock by its median ``AppTs − SensorTs`` (the median, not the
+minimum, because the read latency is a few ms with rare long stalls); the recording's ``t`` is then AppTs,
+the clock of the landmarks.
+
+**Frame.** Android's device frame (x right, y up the screen, z out of the screen) is pdrjax's RFU body
+frame when the phone is held flat in front of the walker, as in these logs; no rotation is applied.
+
+**Phases.** The logs start with 20–40 s of waving the phone (calibration), then rest in the hand, then the
+walk from the first to the last landmark. By default the walk is that landmark span and the calibration
+and rest are found by `pdrjax.io.streams.detect_phases`; any of them can be given.
+"""
+
+from __future__ import annotations
+
+import gzip
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from pdrjax.geometry import wrap_angle
+from pdrjax.io.streams import Span, build_recording
+from pdrjax.types import Recording
+
+__all__ = ["IpinReference", "load_ipin"]
+
+_EARTH_RADIUS_M = 6378137.0  # WGS-84 equatorial radius; a local tangent plane suffices over 100 m
+_SENSORS = {"ACCE": "acc", "GYRO": "gyr", "MAGN": "mag"}
+
+
+@dataclass(frozen=True)
+class IpinReference:
+    """What an IPIN logfile offers besides the inertial streams, on the recording's clock (s).
+
+    Attributes:
+        landmark_t_s: ``(K,)`` times the landmarks were reached.
+        landmarks_en_m: ``(K, 2)`` their (east, north) position, m, relative to the first landmark.
+        landmarks_latlon_deg: ``(K, 2)`` their latitude and longitude.
+        floor, building: ``(K,)`` ids of each landmark.
+        ahrs_t_s: ``(A,)`` times of Android's orientation samples.
+        ahrs_heading_rad: ``(A,)`` Android's yaw as a heading, rad clockwise from north, wrapped.
+        ahrs_pitch_rad, ahrs_roll_rad: ``(A,)`` Android's pitch (about x) and roll (about y), rad.
+        phone: the phone model from the header, if stated.
+    """
+
+    landmark_t_s: np.ndarray
+    landmarks_en_m: np.ndarray
+    landmarks_latlon_deg: np.ndarray
+    floor: np.ndarray
+    building: np.ndarray
+    ahrs_t_s: np.ndarray
+    ahrs_heading_rad: np.ndarray
+    ahrs_pitch_rad: np.ndarray
+    ahrs_roll_rad: np.ndarray
+    phone: str
+
+    @property
+    def path_length_m(self) -> float:
+        """Length of the polyline through the landmarks, m (the walked distance the logs define)."""
+        return float(np.linalg.norm(np.diff(self.landmarks_en_m, axis=0), axis=1).sum())
+
+    @property
+    def is_closed_loop(self) -> bool:
+        """True when the first and last landmark coincide (within 0.5 m)."""
+        return bool(np.linalg.norm(self.landmarks_en_m[-1] - self.landmarks_en_m[0]) < 0.5)
+
+
+def _open_text(path: Path):
+    if path.suffix == ".gz":
+        return gzip.open(path, "rt", errors="replace")
+    return path.open(errors="replace")
+
+
+def _parse(path: Path) -> tuple[dict[str, list[list[float]]], str]:
+    records: dict[str, list[list[float]]] = {key: [] for key in (*_SENSORS, "AHRS", "POSI")}
+    phone, model = "", ""
+    with _open_text(path) as f:
+        for number, line in enumerate(f, start=1):
+            key = line[:4]
+            if line.startswith("%"):
+                if "Manufacturer:" in line:
+                    phone = line.split(":", 1)[1].strip()
+                elif "Model:" in line:
+                    model = line.split(":", 1)[1].strip()
+                continue
+            if key not in records or not line.strip():
+                continue
+            # The MAGN header documents an empty field after x ("Mag_X;;Mag_Y"); drop empty fields.
+            fields = [x for x in line.strip().split(";")[1:] if x != ""]
+            needed = 6 if key == "POSI" else 5
+            try:
+                values = [float(x) for x in fields[:needed]]
+            except ValueError:
+                raise ValueError(
+                    f"load_ipin: {path.name}, line {number}: a {key} field is not a number: {line.strip()[:80]!r} "
+                    "(IPIN logfiles are ';'-separated)"
+                ) from None
+            if len(values) < needed:
+                raise ValueError(
+                    f"load_ipin: {path.name}, line {number}: a {key} line needs {needed} values after the "
+                    f"type, got {len(values)}: {line.strip()[:80]!r} (truncated line or wrong delimiter?)"
+                )
+            records[key].append(values)
+    return records, f"{phone} {model}".strip()
+
+
+def _landmarks_en(latlon_deg: np.ndarray) -> np.ndarray:
+    lat, lon = np.radians(latlon_deg[:, 0]), np.radians(latlon_deg[:, 1])
+    east = _EARTH_RADIUS_M * (lon - lon[0]) * np.cos(lat[0])
+    north = _EARTH_RADIUS_M * (lat - lat[0])
+    return np.stack([east, north], axis=1)
+
+
+def load_ipin(
+    path: str | Path,
+    *,
+    fs: float | None = None,
+    max_gap_s: float = 0.25,
+    calibration: Span | None = None,
+    still: Span | None = None,
+    walk: Span | None = None,
+    phase_options: dict | None = None,
+) -> tuple[Recording, IpinReference]:
+    """Load one IPIN logfile (``.txt``, or ``.txt.gz``).
+
+    Args:
+        path: the logfile.
+        fs: the common rate, Hz; default the fastest inertial stream's (100 Hz where the gyroscope
+            runs at 100 Hz, the accelerometer and magnetometer at 50).
+        max_gap_s: the longest gap a stream may have.
+        calibration, still, walk: the phases as masks or ``(start, end)`` spans in seconds on AppTs;
+            default walk = first to last landmark, the others detected
+            (`pdrjax.io.streams.detect_phases`, tuned by ``phase_options``).
+
+    Returns:
+        ``(Recording, IpinReference)``.
+
+    Raises:
+        FileNotFoundError: no such file.
+        ValueError: a missing sensor, a malformed line (with its number), bad timestamps, a gap, a
+            recording too short, or fewer than two landmarks when the walk is to come from them.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"load_ipin: {path} does not exist")
+    records, phone = _parse(path)
+    source = f"load_ipin: {path.name}"
+    missing = [key for key in _SENSORS if not records[key]]
+    if missing:
+        raise ValueError(
+            f"{source}: no {', '.join(missing)} lines; an IPIN logfile needs ACCE, GYRO and MAGN records "
+            "(is this an IPIN logfile?)"
+        )
+    streams = {}
+    for key, name in _SENSORS.items():
+        raw = np.asarray(records[key])
+        offset = np.median(raw[:, 0] - raw[:, 1])  # AppTs − SensorTs
+        streams[name] = (raw[:, 1] + offset, raw[:, 2:5])
+
+    posi = np.asarray(records["POSI"]).reshape(-1, 6)
+    if walk is None:
+        if posi.shape[0] < 2:
+            raise ValueError(
+                f"{source}: {posi.shape[0]} POSI landmark(s); the walk runs from the first to the last "
+                "landmark, so give walk=(start, end) in seconds for a log without them"
+            )
+        walk = (float(posi[0, 0]), float(posi[-1, 0]))
+    recording = build_recording(
+        streams,
+        source,
+        fs=fs,
+        max_gap_s=max_gap_s,
+        calibration=calibration,
+        still=still,
+        walk=walk,
+        phase_options=phase_options,
+    )
+    ahrs = np.asarray(records["AHRS"]).reshape(-1, 5)
+    latlon = posi[:, 2:4]
+    reference = IpinReference(
+        landmark_t_s=posi[:, 0],
+        landmarks_en_m=_landmarks_en(latlon) if posi.shape[0] else np.zeros((0, 2)),
+        landmarks_latlon_deg=latlon,
+        floor=posi[:, 4].astype(int),
+        building=posi[:, 5].astype(int),
+        ahrs_t_s=ahrs[:, 0],
+        ahrs_heading_rad=np.asarray(wrap_angle(np.radians(ahrs[:, 4]))),
+        ahrs_pitch_rad=np.radians(ahrs[:, 2]),
+        ahrs_roll_rad=np.radians(ahrs[:, 3]),
+        phone=phone,
+    )
+    return recording, reference
