@@ -10,13 +10,23 @@ from pdrjax.io.ipol import load_ipol as load_ipol
 from pdrjax.io.streams import Phases as Phases
 from pdrjax.io.streams import build_recording as build_recording
 from pdrjax.io.streams import detect_phases as detect_phases
+from pdrjax.io.tyrex import TyrexAttitude as TyrexAttitude
+from pdrjax.io.tyrex import TyrexMocap as TyrexMocap
+from pdrjax.io.tyrex import TyrexReference as TyrexReference
+from pdrjax.io.tyrex import load_tyrex as load_tyrex
+from pdrjax.io.tyrex import load_tyrex_magnetometer as load_tyrex_magnetometer
 
 __all__ = [
     "IpinReference",
     "IpolReference",
     "Phases",
+    "TyrexAttitude",
+    "TyrexMocap",
+    "TyrexReference",
     "build_recording",
     "detect_phases",
     "load_ipin",
     "load_ipol",
+    "load_tyrex",
+    "load_tyrex_magnetometer",
 ]

@@ -1,0 +1,34 @@
+"""Reading MATLAB ``.mat`` files for the loaders (scipy is an optional dependency: ``pip install pdrjax[io]``)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+__all__ = ["load_mat"]
+
+
+def load_mat(path: Path, source: str) -> dict:
+    """The variables of a MAT v4/v5/v7 file as nested dicts and arrays (``scipy.io.loadmat``, cells simplified).
+
+    Raises:
+        ImportError: scipy is not installed.
+        ValueError: the file is not a MAT file scipy can read (an HDF5-based v7.3 file included).
+    """
+    try:
+        import scipy.io
+    except ImportError:
+        raise ImportError(
+            f"{source}: reading MATLAB .mat files needs scipy, an optional dependency of pdrjax: "
+            "pip install pdrjax[io]"
+        ) from None
+    try:
+        return scipy.io.loadmat(path, simplify_cells=True)
+    except NotImplementedError:
+        raise ValueError(
+            f"{source}: {path.name} is a MATLAB v7.3 (HDF5) file; re-save it in MATLAB with save(..., '-v7')"
+        ) from None
+    except Exception as exc:  # scipy raises MatReadError, OSError, ValueError, zlib errors … on bad files
+        raise ValueError(
+            f"{source}: {path.name} could not be read as a MATLAB .mat file ({exc}); is it truncated, or not "
+            "a .mat file?"
+        ) from None
