@@ -3,6 +3,8 @@
 `pdrjax.io.streams` holds what they share: stream validation, the common clock, units and phase detection.
 """
 
+from pdrjax.io.broad import BroadReference as BroadReference
+from pdrjax.io.broad import load_broad as load_broad
 from pdrjax.io.ipin import IpinReference as IpinReference
 from pdrjax.io.ipin import load_ipin as load_ipin
 from pdrjax.io.ipol import IpolReference as IpolReference
@@ -17,6 +19,7 @@ from pdrjax.io.tyrex import load_tyrex as load_tyrex
 from pdrjax.io.tyrex import load_tyrex_magnetometer as load_tyrex_magnetometer
 
 __all__ = [
+    "BroadReference",
     "IpinReference",
     "IpolReference",
     "Phases",
@@ -25,6 +28,7 @@ __all__ = [
     "TyrexReference",
     "build_recording",
     "detect_phases",
+    "load_broad",
     "load_ipin",
     "load_ipol",
     "load_tyrex",
