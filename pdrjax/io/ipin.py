@@ -20,7 +20,10 @@ frame when the phone is held flat in front of the walker, as in these logs; no r
 
 **Phases.** The logs start with 20–40 s of waving the phone (calibration), then rest in the hand, then the
 walk from the first to the last landmark. By default the walk is that landmark span and the calibration
-and rest are found by `pdrjax.io.streams.detect_phases`; any of them can be given.
+and rest are found by `pdrjax.io.streams.detect_phases`; any of them can be given. A detected
+calibration phase keeps only readings Android flags with accuracy ≥ ``calibration_min_accuracy`` (3,
+high): while the flag is lower, Android is still re-estimating its own calibration and the output jumps
+by tens of µT (two of the eight IPIN 2023 development logs start that way).
 """
 
 from __future__ import annotations
@@ -29,6 +32,8 @@ import gzip
 from dataclasses import dataclass
 from pathlib import Path
 
+import equinox as eqx
+import jax.numpy as jnp
 import numpy as np
 
 from pdrjax.geometry import wrap_angle
@@ -53,6 +58,8 @@ class IpinReference:
         ahrs_t_s: ``(A,)`` times of Android's orientation samples.
         ahrs_heading_rad: ``(A,)`` Android's yaw as a heading, rad clockwise from north, wrapped.
         ahrs_pitch_rad, ahrs_roll_rad: ``(A,)`` Android's pitch (about x) and roll (about y), rad.
+        mag_accuracy: ``(T,)`` Android's magnetometer accuracy flag on the recording's clock (0
+            unreliable … 3 high; the value of the latest reading at or before each sample).
         phone: the phone model from the header, if stated.
     """
 
@@ -65,6 +72,7 @@ class IpinReference:
     ahrs_heading_rad: np.ndarray
     ahrs_pitch_rad: np.ndarray
     ahrs_roll_rad: np.ndarray
+    mag_accuracy: np.ndarray
     phone: str
 
     @property
@@ -100,7 +108,7 @@ def _parse(path: Path) -> tuple[dict[str, list[list[float]]], str]:
                 continue
             # The MAGN header documents an empty field after x ("Mag_X;;Mag_Y"); drop empty fields.
             fields = [x for x in line.strip().split(";")[1:] if x != ""]
-            needed = 6 if key == "POSI" else 5
+            needed = 6 if key in ("POSI", "MAGN") else 5  # MAGN: with its accuracy flag
             try:
                 values = [float(x) for x in fields[:needed]]
             except ValueError:
@@ -133,6 +141,7 @@ def load_ipin(
     still: Span | None = None,
     walk: Span | None = None,
     phase_options: dict | None = None,
+    calibration_min_accuracy: int = 3,
 ) -> tuple[Recording, IpinReference]:
     """Load one IPIN logfile (``.txt``, or ``.txt.gz``).
 
@@ -144,6 +153,8 @@ def load_ipin(
         calibration, still, walk: the phases as masks or ``(start, end)`` spans in seconds on AppTs;
             default walk = first to last landmark, the others detected
             (`pdrjax.io.streams.detect_phases`, tuned by ``phase_options``).
+        calibration_min_accuracy: the lowest Android magnetometer accuracy flag a detected
+            calibration sample may have (see the module docstring).
 
     Returns:
         ``(Recording, IpinReference)``.
@@ -164,11 +175,12 @@ def load_ipin(
             f"{source}: no {', '.join(missing)} lines; an IPIN logfile needs ACCE, GYRO and MAGN records "
             "(is this an IPIN logfile?)"
         )
-    streams = {}
+    streams, times = {}, {}
     for key, name in _SENSORS.items():
         raw = np.asarray(records[key])
         offset = np.median(raw[:, 0] - raw[:, 1])  # AppTs − SensorTs
-        streams[name] = (raw[:, 1] + offset, raw[:, 2:5])
+        times[name] = raw[:, 1] + offset
+        streams[name] = (times[name], raw[:, 2:5])
 
     posi = np.asarray(records["POSI"]).reshape(-1, 6)
     if walk is None:
@@ -188,6 +200,16 @@ def load_ipin(
         walk=walk,
         phase_options=phase_options,
     )
+    t = np.asarray(recording.t)
+    mag_raw = np.asarray(records["MAGN"])
+    latest = np.clip(np.searchsorted(times["mag"], t, side="right") - 1, 0, mag_raw.shape[0] - 1)
+    mag_accuracy = mag_raw[latest, 5].astype(int)
+    if calibration is None:
+        recording = eqx.tree_at(
+            lambda r: r.calibration,
+            recording,
+            recording.calibration & jnp.asarray(mag_accuracy >= calibration_min_accuracy),
+        )
     ahrs = np.asarray(records["AHRS"]).reshape(-1, 5)
     latlon = posi[:, 2:4]
     reference = IpinReference(
@@ -200,6 +222,7 @@ def load_ipin(
         ahrs_heading_rad=np.asarray(wrap_angle(np.radians(ahrs[:, 4]))),
         ahrs_pitch_rad=np.radians(ahrs[:, 2]),
         ahrs_roll_rad=np.radians(ahrs[:, 3]),
+        mag_accuracy=mag_accuracy,
         phone=phone,
     )
     return recording, reference

@@ -35,6 +35,10 @@ from pdrjax.types import Recording
 __all__ = ["SCHEMES", "PdrParams", "PdrResult", "calibration_samples", "run", "run_schemes"]
 
 Scheme = Literal["uncalibrated", "initial", "online", "gyro_only", "mag_only"]
+# Where the gyro bias comes from: the mean rate of the still phase, or nowhere (the gyroscope is
+# calibrated already, as Android's TYPE_GYROSCOPE is, and the "still" phase is a hand that drifts).
+GyroBias = Literal["still", "none"]
+GYRO_BIAS = ("still", "none")
 SCHEMES = ("uncalibrated", "initial", "online", "gyro_only", "mag_only")
 
 
@@ -158,11 +162,18 @@ def _fit_calibration(recording: Recording, max_samples: int) -> EllipsoidFit:
 
 
 def _prepare(
-    recording: Recording, params: PdrParams, scheme: str, max_samples: int, fit: EllipsoidFit | None = None
+    recording: Recording,
+    params: PdrParams,
+    scheme: str,
+    max_samples: int,
+    fit: EllipsoidFit | None = None,
+    gyro_bias: GyroBias = "still",
 ) -> _Prepared:
     """Steps 1–4 of the module docstring: calibration per scheme, alignment, gyro attitude."""
     if scheme not in SCHEMES:
         raise ValueError(f"run: scheme must be one of {SCHEMES}, got {scheme!r}")
+    if gyro_bias not in GYRO_BIAS:
+        raise ValueError(f"run: gyro_bias must be one of {GYRO_BIAS}, got {gyro_bias!r}")
     if not is_traced(recording.acc, recording.still, recording.walk, recording.calibration):
         _check_recording(recording, scheme)
     dt = 1.0 / recording.fs
@@ -190,7 +201,9 @@ def _prepare(
             )
             field = track.corrected_uT
 
-    gyro_bias = _masked_mean(recording.gyr, still)
+    bias = _masked_mean(recording.gyr, still)
+    if gyro_bias == "none":
+        bias = jnp.zeros_like(bias)
     roll0, pitch0 = tilt_from_gravity(_masked_mean(recording.acc, still))
     heading0 = magnetic_heading(_masked_mean(field, still), roll0, pitch0, params.declination_rad)
     initial = geometry.quat_from_euler(roll0, pitch0, heading0)
@@ -198,7 +211,7 @@ def _prepare(
         initial,
         recording.gyr,
         dt,
-        gyro_bias,
+        bias,
         start_index=first_walk,
         acc=recording.acc,
         tilt_gain=params.tilt_gain,
@@ -221,13 +234,17 @@ def run(
     max_steps: int = 1024,
     step_model: StepModel = "power",
     max_calibration_samples: int = 4096,
+    gyro_bias: GyroBias = "still",
 ) -> PdrResult:
     """Run the PDR pipeline on one recording with one of the schemes (see the module docstring).
 
     The exact, hard version (for evaluation); `pdrjax.pdr.run_smooth` is its differentiable
     relaxation. Vmap over walks or over `PdrParams` at the call site. ``max_calibration_samples``
     (static) bounds the ellipsoid fit's work: a longer calibration phase is evenly subsampled
-    (`calibration_samples`).
+    (`calibration_samples`). ``gyro_bias`` (static): ``"still"`` subtracts the still phase's mean rate
+    (the paper's choice, right for a sensor at rest on a table); ``"none"`` trusts the gyroscope as
+    delivered (right for phones, whose driver removes the bias, held in a hand that slowly turns by a
+    few mrad/s: on the IPIN logs that "bias" is 5–10 mrad/s and would add 0.3–0.6°/s of drift).
 
     Raises:
         ValueError: an unknown scheme; on concrete input also a recording without a walk, without a still
@@ -235,7 +252,7 @@ def run(
             which no step is detected. Under jit/vmap these show as ``fit.ok`` False or zero steps.
     """
     params = PdrParams() if params is None else params
-    prepared = _prepare(recording, params, scheme, max_calibration_samples)
+    prepared = _prepare(recording, params, scheme, max_calibration_samples, gyro_bias=gyro_bias)
     return _run_prepared(recording, params, scheme, prepared, max_steps, step_model)
 
 
@@ -246,6 +263,7 @@ def run_schemes(
     max_steps: int = 1024,
     step_model: StepModel = "power",
     max_calibration_samples: int = 4096,
+    gyro_bias: GyroBias = "still",
 ) -> dict[str, PdrResult]:
     """`run` for several schemes of one recording, sharing the calibration fit: ``{scheme: PdrResult}``."""
     params = PdrParams() if params is None else params
@@ -258,7 +276,7 @@ def run_schemes(
             recording,
             params,
             scheme,
-            _prepare(recording, params, scheme, max_calibration_samples, fit),
+            _prepare(recording, params, scheme, max_calibration_samples, fit, gyro_bias),
             max_steps,
             step_model,
         )

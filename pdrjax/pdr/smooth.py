@@ -35,7 +35,7 @@ from pdrjax._platform import is_traced
 from pdrjax.geometry import angle_diff, wrap_angle
 from pdrjax.magnetics import EllipsoidFit
 from pdrjax.pdr.heading import magnetic_heading
-from pdrjax.pdr.pipeline import PdrParams, Scheme, _prepare
+from pdrjax.pdr.pipeline import GyroBias, PdrParams, Scheme, _prepare
 from pdrjax.pdr.step_length import StepModel
 from pdrjax.pdr.steps import step_signal
 from pdrjax.types import Recording
@@ -124,6 +124,7 @@ def run_smooth(
     step_model: StepModel = "power",
     interval_window: int = 128,
     max_calibration_samples: int = 4096,
+    gyro_bias: GyroBias = "still",
 ) -> SmoothPdrResult:
     """Run the relaxed pipeline (see the module docstring); differentiate a loss of its output.
 
@@ -142,7 +143,7 @@ def run_smooth(
                 f"run_smooth: min_interval_s · fs = {needed:.0f} samples does not fit interval_window="
                 f"{interval_window}; pass interval_window={int(needed) + 2} or more"
             )
-    prepared = _prepare(recording, params, scheme, max_calibration_samples)
+    prepared = _prepare(recording, params, scheme, max_calibration_samples, gyro_bias=gyro_bias)
     lags = jnp.arange(1, interval_window + 1)
     dtype = recording.acc.dtype
     fs = jnp.asarray(recording.fs, dtype)
