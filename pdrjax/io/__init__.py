@@ -5,6 +5,11 @@
 
 from pdrjax.io.broad import BroadReference as BroadReference
 from pdrjax.io.broad import load_broad as load_broad
+from pdrjax.io.csv import PRESETS as PRESETS
+from pdrjax.io.csv import XIO_FUSION_COLUMNS as XIO_FUSION_COLUMNS
+from pdrjax.io.csv import XIO_FUSION_UNITS as XIO_FUSION_UNITS
+from pdrjax.io.csv import CsvReference as CsvReference
+from pdrjax.io.csv import load_csv as load_csv
 from pdrjax.io.ipin import IpinReference as IpinReference
 from pdrjax.io.ipin import load_ipin as load_ipin
 from pdrjax.io.ipol import IpolReference as IpolReference
@@ -19,7 +24,11 @@ from pdrjax.io.tyrex import load_tyrex as load_tyrex
 from pdrjax.io.tyrex import load_tyrex_magnetometer as load_tyrex_magnetometer
 
 __all__ = [
+    "PRESETS",
+    "XIO_FUSION_COLUMNS",
+    "XIO_FUSION_UNITS",
     "BroadReference",
+    "CsvReference",
     "IpinReference",
     "IpolReference",
     "Phases",
@@ -29,6 +38,7 @@ __all__ = [
     "build_recording",
     "detect_phases",
     "load_broad",
+    "load_csv",
     "load_ipin",
     "load_ipol",
     "load_tyrex",
