@@ -326,8 +326,8 @@ def load_tyrex(
     Args:
         directory: the folder with ``accelerometer.txt``, ``gyroscope.txt`` and ``magnetometer.txt``.
         mocap: the Qualisys ``.mat`` file; default (None) ``<directory>/qualisys/<name>.mat`` or the
-            benchmark's ``<directory>/../../qualisys/<name>.mat`` when one exists; False skips it.
-            Reading it needs scipy (``pip install pdrjax[io]``).
+            benchmark's ``<directory>/../../qualisys/<name>.mat`` when one exists; True the same but
+            an error when there is none; False skips it. Reading it needs scipy (``pip install pdrjax[io]``).
         mocap_offset_s: mocap time minus phone time, s; default the folder's ``timeAlignment.txt``.
         fs: the common rate, Hz; default the fastest stream's median rate rounded (199 Hz).
         max_gap_s: the longest gap a stream may have.
