@@ -56,7 +56,10 @@ class IpinReference:
         landmarks_latlon_deg: ``(K, 2)`` their latitude and longitude.
         floor, building: ``(K,)`` ids of each landmark.
         ahrs_t_s: ``(A,)`` times of Android's orientation samples.
-        ahrs_heading_rad: ``(A,)`` Android's yaw as a heading, rad clockwise from north, wrapped.
+        ahrs_heading_rad: ``(A,)`` Android's orientation as a heading, rad clockwise from magnetic
+            north, wrapped: ``−yaw``. The logged yaw grows with a counter-clockwise turn (checked on the
+            IPIN 2023 logs: its change over 6 s windows matches the gyro's vertical rate integrated,
+            and ``−yaw`` agrees with the tilt-compensated magnetometer heading to a few degrees).
         ahrs_pitch_rad, ahrs_roll_rad: ``(A,)`` Android's pitch (about x) and roll (about y), rad.
         mag_accuracy: ``(T,)`` Android's magnetometer accuracy flag on the recording's clock (0
             unreliable … 3 high; the value of the latest reading at or before each sample).
@@ -219,7 +222,7 @@ def load_ipin(
         floor=posi[:, 4].astype(int),
         building=posi[:, 5].astype(int),
         ahrs_t_s=ahrs[:, 0],
-        ahrs_heading_rad=np.asarray(wrap_angle(np.radians(ahrs[:, 4]))),
+        ahrs_heading_rad=np.asarray(wrap_angle(-np.radians(ahrs[:, 4]))),
         ahrs_pitch_rad=np.radians(ahrs[:, 2]),
         ahrs_roll_rad=np.radians(ahrs[:, 3]),
         mag_accuracy=mag_accuracy,

@@ -260,7 +260,8 @@ def build_recording(
             f"{source}: the streams overlap for {max(end - start, 0.0):.2f} s, shorter than "
             f"min_duration_s={min_duration_s} (is the file truncated?)"
         )
-    grid = start + np.arange(int(np.floor((end - start) * fs)) + 1) / fs
+    # The tolerance keeps the last sample when (end − start)·fs is an integer up to rounding.
+    grid = start + np.arange(int(np.floor((end - start) * fs + 1e-9)) + 1) / fs
     acc, gyr, mag = (resample(*checked[name], grid) for name in ("acc", "gyr", "mag"))
 
     given = {
