@@ -1,5 +1,6 @@
 """Walk simulator: routes, waist-mounted walker kinematics, magnetic environment and sensor models."""
 
+from pdrjax.sim.distortion import distort_recording as distort_recording
 from pdrjax.sim.environment import dipole_field as dipole_field
 from pdrjax.sim.environment import earth_field as earth_field
 from pdrjax.sim.routes import Route as Route
@@ -27,6 +28,7 @@ __all__ = [
     "Scenario",
     "SensorSpec",
     "dipole_field",
+    "distort_recording",
     "earth_field",
     "figure_eight",
     "out_and_back",

@@ -93,6 +93,7 @@ def fit_pdr_params(
     max_steps: int = 50,
     rtol: float = 1e-6,
     atol: float = 1e-6,
+    gyro_bias: str = "still",
 ) -> ParameterFit:
     """Fit ``names`` of `PdrParams` to a batch of recordings (leading axis: recordings).
 
@@ -105,6 +106,7 @@ def fit_pdr_params(
         bounds: ``{name: (lo, hi)}`` overriding `DEFAULT_BOUNDS`.
         scheme, relaxation: passed to `run_smooth`.
         max_steps, rtol, atol: Levenberg–Marquardt settings.
+        gyro_bias: passed to the pipeline (``"none"`` for phones; see `pdrjax.pdr.run`).
 
     Raises:
         ValueError: unknown names, a start outside its bounds, missing or mis-shaped targets.
@@ -147,7 +149,9 @@ def fit_pdr_params(
 
     def residuals(z, _):
         p = _set_params(params, names, to_params(z))
-        results = jax.vmap(lambda r: run_smooth(r, p, scheme=scheme, relaxation=relaxation))(recordings)
+        results = jax.vmap(
+            lambda r: run_smooth(r, p, scheme=scheme, relaxation=relaxation, gyro_bias=gyro_bias)
+        )(recordings)
         parts = [(results.distance_m - distance) / distance]
         if end is not None:
             parts.append(((results.positions_m[:, -1] - end) / distance[:, None]).ravel())
@@ -182,10 +186,16 @@ def fit_pdr_params(
     )
 
 
-def _exact_residuals(recordings: Recording, targets: Mapping[str, jax.Array], params: PdrParams, scheme: str):
+def _exact_residuals(
+    recordings: Recording,
+    targets: Mapping[str, jax.Array],
+    params: PdrParams,
+    scheme: str,
+    gyro_bias: str = "still",
+):
     """The fit's residuals, evaluated with the exact pipeline (`run`), vmapped over the recordings."""
     distance = jnp.asarray(targets["distance_m"], recordings.acc.dtype)
-    results = jax.vmap(lambda r: run(r, params, scheme=scheme))(recordings)
+    results = jax.vmap(lambda r: run(r, params, scheme=scheme, gyro_bias=gyro_bias))(recordings)
     parts = [(jnp.sum(results.lengths_m, axis=-1) - distance) / distance]
     if targets.get("end_m") is not None:
         end = jnp.asarray(targets["end_m"], recordings.acc.dtype)
@@ -196,10 +206,15 @@ def _exact_residuals(recordings: Recording, targets: Mapping[str, jax.Array], pa
 
 
 def held_out_rms(
-    recordings: Recording, targets: Mapping[str, jax.Array], params: PdrParams, scheme: str = "online"
+    recordings: Recording,
+    targets: Mapping[str, jax.Array],
+    params: PdrParams,
+    scheme: str = "online",
+    gyro_bias: str = "still",
 ) -> float:
     """RMS of the fit's residuals on (other) recordings with the exact pipeline: the held-out score."""
-    return float(jnp.sqrt(jnp.mean(_exact_residuals(recordings, targets, params, scheme) ** 2)))
+    residuals = _exact_residuals(recordings, targets, params, scheme, gyro_bias)
+    return float(jnp.sqrt(jnp.mean(residuals**2)))
 
 
 def random_search(
@@ -212,6 +227,7 @@ def random_search(
     params: PdrParams | None = None,
     bounds: Mapping[str, tuple[float, float]] | None = None,
     scheme: str = "online",
+    gyro_bias: str = "still",
 ) -> tuple[PdrParams, float]:
     """The baseline: ``num_samples`` uniform draws inside the bounds, scored with the exact pipeline;
     returns the best `PdrParams` and its training RMS (``num_samples`` pipeline evaluations)."""
@@ -228,7 +244,9 @@ def random_search(
     draws = lo[None, :] + (hi - lo)[None, :] * jax.random.uniform(key, (num_samples, len(names)), dtype)
     score = jax.jit(
         lambda v: jnp.sqrt(
-            jnp.mean(_exact_residuals(recordings, targets, _set_params(params, names, v), scheme) ** 2)
+            jnp.mean(
+                _exact_residuals(recordings, targets, _set_params(params, names, v), scheme, gyro_bias) ** 2
+            )
         )
     )
     scores = np.array([float(score(v)) for v in draws])
@@ -246,10 +264,13 @@ def cross_validate(
     random_samples: int | None = None,
     params: PdrParams | None = None,
     scheme: str = "online",
+    gyro_bias: str = "still",
+    max_steps: int = 50,
 ) -> list[dict]:
     """K-fold comparison of `fit_pdr_params` with `random_search` on held-out recordings.
 
-    Recording i is in fold ``i mod folds``. Random search gets the budget the gradient fit used
+    Recording i is in fold ``i mod folds`` (order the recordings to choose the folds, e.g. one
+    fold per route). ``gyro_bias`` goes to the pipeline, ``max_steps`` to the gradient fit. Random search gets the budget the gradient fit used
     (its iterations × (1 + number of parameters), the forward passes of a Jacobian step) unless
     ``random_samples`` is given. Returns one dict per fold and method: ``fold``, ``method``,
     ``train_rms``, ``held_out_rms``, ``evaluations``, the fitted values.
@@ -267,7 +288,15 @@ def cross_validate(
         train_targets = {k: jnp.asarray(v)[train] for k, v in targets.items() if v is not None}
         test_targets = {k: jnp.asarray(v)[test] for k, v in targets.items() if v is not None}
         train_recordings, test_recordings = take(recordings, train), take(recordings, test)
-        fit = fit_pdr_params(train_recordings, train_targets, names, params=params, scheme=scheme)
+        fit = fit_pdr_params(
+            train_recordings,
+            train_targets,
+            names,
+            params=params,
+            scheme=scheme,
+            gyro_bias=gyro_bias,
+            max_steps=max_steps,
+        )
         budget = random_samples or max(1, fit.num_steps * (1 + len(names)))
         searched, searched_rms = random_search(
             train_recordings,
@@ -277,6 +306,7 @@ def cross_validate(
             num_samples=budget,
             params=params,
             scheme=scheme,
+            gyro_bias=gyro_bias,
         )
         for method, fitted, train_rms, evaluations in [
             ("gradient", fit.params, fit.residual_rms, fit.num_steps * (1 + len(names))),
@@ -287,7 +317,7 @@ def cross_validate(
                     "fold": fold,
                     "method": method,
                     "train_rms": train_rms,
-                    "held_out_rms": held_out_rms(test_recordings, test_targets, fitted, scheme),
+                    "held_out_rms": held_out_rms(test_recordings, test_targets, fitted, scheme, gyro_bias),
                     "evaluations": evaluations,
                     **{n: float(getattr(fitted, n)) for n in names},
                 }
