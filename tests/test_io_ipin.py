@@ -94,7 +94,7 @@ def test_missing_sensor(tmp_path, lines):
 
 def test_wrong_delimiter(tmp_path, lines):
     path = _write(tmp_path, [line.replace(";", ",") if not line.startswith("%") else line for line in lines])
-    with pytest.raises(ValueError, match="';'-separated|needs"):
+    with pytest.raises(ValueError, match="wrong delimiter"):
         load_ipin(path)
 
 
