@@ -12,6 +12,10 @@ error (% of the landmark path), landmark RMSE and landmark RMSE after the best c
 ``--set`` overrides single `PdrParams` fields. The IPIN defaults below (phone gyroscope trusted as
 delivered, gravity-aided tilt, declination of the IPIN 2023 site) are used unless overridden.
 
+``--distort SEED`` first adds a known magnetometer error to each log (`pdrjax.sim.distort_recording`:
+the simulator's error ranges and a 2 µT residual-bias drift during the walk), since the phones' own
+magnetometer is calibrated already: the three schemes then compete on real motion with a known error.
+
 ``ipol``: step F1 against the hand-labelled heel strikes (`experiments/ipol_step_f1.py`).
 """
 
@@ -28,13 +32,23 @@ import pandas as pd
 
 from pdrjax.io import load_ipin
 from pdrjax.pdr import PdrParams, run_schemes
+from pdrjax.sim import distort_recording
 from pdrjax.study.landmarks import drive_with_heading, score_landmarks, track_at_landmarks
 
 ROOT = Path(__file__).resolve().parent.parent
 SCHEMES = ("uncalibrated", "initial", "online", "gyro_only")
 
 # The IPIN 2023 site (Nuremberg, 49.46 N, 11.11 E): magnetic declination ≈ +4° in 2023 (WMM2020).
-IPIN_DEFAULTS = {"declination_rad": float(np.radians(4.0)), "tilt_gain": 0.1, "exponent": 0.25, "tau": 0.45}
+# Step threshold 0.6 m/s² and p = 1/4 as in the IPIN reference measurement (a hand-held phone sees more
+# acceleration noise than a waist-worn sensor: +0.2 m/s² counts 5–15 % extra steps on these logs);
+# τ = 0.45 is that measurement's fit on the eight development logs, a starting point for experiments/fit.py.
+IPIN_DEFAULTS = {
+    "declination_rad": float(np.radians(4.0)),
+    "tilt_gain": 0.1,
+    "exponent": 0.25,
+    "tau": 0.45,
+    "threshold_mps2": 0.6,
+}
 
 
 def ipin_logs(directories: list[Path]) -> list[Path]:
@@ -56,11 +70,16 @@ def ipin_params(fit_json: Path | None, overrides: list[str]) -> PdrParams:
     return PdrParams(**values)
 
 
-def evaluate_ipin(paths: list[Path], params: PdrParams, fs: float | None = 50.0) -> pd.DataFrame:
+def evaluate_ipin(
+    paths: list[Path], params: PdrParams, fs: float | None = 50.0, distort_seed: int | None = None
+) -> pd.DataFrame:
     """One row per log × method (pdrjax's schemes and ``phone_ahrs``)."""
     rows = []
-    for path in paths:
+    for number, path in enumerate(paths):
         recording, reference = load_ipin(path, fs=fs)
+        if distort_seed is not None:
+            key = jax.random.fold_in(jax.random.PRNGKey(distort_seed), number)
+            recording, _, _ = distort_recording(recording, key=key)
         results = run_schemes(recording, params, schemes=SCHEMES, max_steps=512, gyro_bias="none")
         results["phone_ahrs"] = drive_with_heading(
             results["online"],
@@ -110,6 +129,9 @@ def main(argv: list[str] | None = None) -> None:
     ipin.add_argument("--set", action="append", default=[], metavar="NAME=VALUE")
     ipin.add_argument("--fs", type=float, default=50.0, help="common clock rate, Hz")
     ipin.add_argument("--out", type=Path, default=None, help="CSV of the per-log rows")
+    ipin.add_argument(
+        "--distort", type=int, default=None, metavar="SEED", help="add a known magnetometer error"
+    )
     ipol = sub.add_parser("ipol", help="step F1 on IPOL lower-back trials")
     ipol.add_argument("dir", nargs="?", type=Path, default=ROOT / "data" / "ipol_gait_lowback")
     args = parser.parse_args(argv)
@@ -123,7 +145,7 @@ def main(argv: list[str] | None = None) -> None:
         ipol_step_f1.main()
         return
     params = ipin_params(args.params, args.set)
-    frame = evaluate_ipin(ipin_logs(args.dirs), params, fs=args.fs)
+    frame = evaluate_ipin(ipin_logs(args.dirs), params, fs=args.fs, distort_seed=args.distort)
     with pd.option_context("display.width", 200, "display.max_columns", 20):
         print(frame.round(2).to_string(index=False))
     print()
