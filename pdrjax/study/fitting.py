@@ -147,24 +147,28 @@ def fit_pdr_params(
     def to_params(z):
         return lo + (hi - lo) * jax.nn.sigmoid(z)
 
-    def residuals(z, _):
+    # The recordings travel as the solver's args, not in a closure: closed-over arrays would be
+    # compiled in as constants, and XLA then spends minutes constant-folding a real recording.
+    def residuals(z, data):
+        batch, distance_m, end_m = data
         p = _set_params(params, names, to_params(z))
         results = jax.vmap(
             lambda r: run_smooth(r, p, scheme=scheme, relaxation=relaxation, gyro_bias=gyro_bias)
-        )(recordings)
-        parts = [(results.distance_m - distance) / distance]
-        if end is not None:
-            parts.append(((results.positions_m[:, -1] - end) / distance[:, None]).ravel())
+        )(batch)
+        parts = [(results.distance_m - distance_m) / distance_m]
+        if end_m is not None:
+            parts.append(((results.positions_m[:, -1] - end_m) / distance_m[:, None]).ravel())
         return jnp.concatenate(parts)
 
+    data = (recordings, distance, end)
     fraction = (start - lo) / (hi - lo)
     z0 = jnp.log(fraction) - jnp.log1p(-fraction)
     solver = optx.LevenbergMarquardt(rtol=rtol, atol=atol)
-    solution = optx.least_squares(residuals, solver, z0, None, max_steps=max_steps, throw=False)
+    solution = optx.least_squares(residuals, solver, z0, data, max_steps=max_steps, throw=False)
     z = solution.value
     values = to_params(z)
-    r = residuals(z, None)
-    jacobian_z = jax.jacfwd(residuals)(z, None)
+    r = eqx.filter_jit(residuals)(z, data)
+    jacobian_z = eqx.filter_jit(jax.jacfwd(residuals))(z, data)
     # dp/dz of the bounded map; J_p = J_z / (dp/dz) column by column.
     slope = (hi - lo) * jax.nn.sigmoid(z) * (1 - jax.nn.sigmoid(z))
     jacobian = jacobian_z / jnp.where(slope > 0, slope, jnp.inf)[None, :]
@@ -179,7 +183,7 @@ def fit_pdr_params(
         std={n: float(s) for n, s in zip(names, std, strict=True)},
         params=_set_params(params, names, values),
         residual_rms=float(jnp.sqrt(jnp.mean(r**2))),
-        initial_residual_rms=float(jnp.sqrt(jnp.mean(residuals(z0, None) ** 2))),
+        initial_residual_rms=float(jnp.sqrt(jnp.mean(eqx.filter_jit(residuals)(z0, data) ** 2))),
         num_steps=int(solution.stats["num_steps"]),
         converged=bool(solution.result == optx.RESULTS.successful),
         at_bound=tuple(n for n, flag in zip(names, np.asarray(near), strict=True) if flag),
@@ -213,7 +217,8 @@ def held_out_rms(
     gyro_bias: str = "still",
 ) -> float:
     """RMS of the fit's residuals on (other) recordings with the exact pipeline: the held-out score."""
-    residuals = _exact_residuals(recordings, targets, params, scheme, gyro_bias)
+    goals = {k: jnp.asarray(v) for k, v in targets.items() if v is not None}
+    residuals = eqx.filter_jit(_exact_residuals)(recordings, goals, params, scheme, gyro_bias)
     return float(jnp.sqrt(jnp.mean(residuals**2)))
 
 
