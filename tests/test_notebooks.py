@@ -1,0 +1,91 @@
+"""The notebooks in notebooks/: each runs top to bottom at a small size, and each is stored without outputs.
+
+Every notebook reads its size from environment variables in its parameter cell (PDRJAX_NOTEBOOK_WALKS,
+PDRJAX_NOTEBOOK_SHORT, PDRJAX_NOTEBOOK_BOOTSTRAP) and ends in a cell of assertions, so a notebook that runs
+but computes nonsense fails here too. The kernel is this interpreter's (ipykernel's ``python3`` kernel
+runs ``sys.executable``).
+"""
+
+import os
+from pathlib import Path
+
+import nbformat
+import pytest
+from nbclient import NotebookClient
+
+ROOT = Path(__file__).resolve().parent.parent
+NOTEBOOK_DIR = ROOT / "notebooks"
+NOTEBOOKS = sorted(NOTEBOOK_DIR.glob("*.ipynb"))
+
+SMALL = {
+    "PDRJAX_NOTEBOOK_WALKS": "2",
+    "PDRJAX_NOTEBOOK_SHORT": "1",  # a 30 m lap instead of the paper's 350 m
+    "PDRJAX_NOTEBOOK_BOOTSTRAP": "4",
+    "PDRJAX_NOTEBOOK_SEED": "0",
+}
+
+
+@pytest.fixture(scope="session")
+def compilation_cache(tmp_path_factory) -> Path:
+    """A JAX compilation cache shared by the notebooks of one test session (cold in every session).
+
+    At these sizes XLA compilation is most of a notebook's time; notebooks that compile the same program
+    (the Monte Carlo's batch runner for the same session shape) then compile it once.
+    """
+    return tmp_path_factory.mktemp("jax-compilation-cache")
+
+
+def _kernel_env(out_dir: Path, cache_dir: Path) -> dict[str, str]:
+    env = dict(os.environ)
+    env.update(SMALL)
+    env.update(
+        PDRJAX_NOTEBOOK_OUT=str(out_dir),  # figures go to the test's temporary folder, not outputs/
+        MPLBACKEND="Agg",
+        JAX_PLATFORMS="cpu",
+        JAX_COMPILATION_CACHE_DIR=str(cache_dir),
+        # Unoptimised machine code compiles 3-4x faster; with a few short walks per notebook compiling,
+        # not running, is what takes the time (measured: 87 s instead of 113 s for the three notebooks).
+        XLA_FLAGS=f"{os.environ.get('XLA_FLAGS', '')} --xla_backend_optimization_level=0".strip(),
+        PYDEVD_DISABLE_FILE_VALIDATION="1",  # silences ipykernel's debugger warning about frozen modules
+    )
+    return env
+
+
+def test_the_notebooks_are_found():
+    assert {"01_reproduce_paper", "02_calibration_explorer", "04_monte_carlo_stress"} <= {
+        p.stem for p in NOTEBOOKS
+    }
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
+def test_notebook_runs_top_to_bottom(path, tmp_path, compilation_cache):
+    notebook = nbformat.read(path, as_version=4)
+    client = NotebookClient(
+        notebook,
+        timeout=300,  # per cell
+        kernel_name="python3",
+        resources={"metadata": {"path": str(NOTEBOOK_DIR)}},  # the kernel's working directory
+    )
+    client.execute(
+        env=_kernel_env(tmp_path, compilation_cache)
+    )  # raises CellExecutionError with the failing cell's traceback
+    last = [cell for cell in notebook.cells if cell.cell_type == "code"][-1]
+    printed = "".join(output.get("text", "") for output in last.outputs if output.output_type == "stream")
+    assert "checks passed" in printed, f"{path.name}: the last cell did not report its checks"
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
+def test_notebook_is_stored_clean(path):
+    notebook = nbformat.read(path, as_version=4)
+    nbformat.validate(notebook)
+    assert notebook.nbformat == 4
+    for index, cell in enumerate(notebook.cells):
+        where = f"{path.name}, cell {index}"
+        if cell.cell_type == "code":
+            assert cell.outputs == [], f"{where}: stored with outputs (clear them before committing)"
+            assert cell.execution_count is None, f"{where}: stored with an execution count"
+        assert "execution" not in cell.metadata, f"{where}: stored with execution timing metadata"
+        # Notebooks read only the repository (data/, configs/), found from the working directory.
+        assert "../" not in cell.source and "/shared" not in cell.source, (
+            f"{where}: reads outside the repository"
+        )
