@@ -71,18 +71,22 @@ def ipin_params(fit_json: Path | None, overrides: list[str]) -> PdrParams:
 
 
 def evaluate_ipin(
-    paths: list[Path], params: PdrParams, fs: float | None = 50.0, distort_seed: int | None = None
+    paths: list[Path],
+    params: PdrParams,
+    fs: float | None = 50.0,
+    distort_seed: int | None = None,
+    schemes: tuple[str, ...] = SCHEMES,
 ) -> pd.DataFrame:
-    """One row per log × method (pdrjax's schemes and ``phone_ahrs``)."""
+    """One row per log × method (pdrjax's ``schemes`` and ``phone_ahrs``, which walks the same steps)."""
     rows = []
     for number, path in enumerate(paths):
         recording, reference = load_ipin(path, fs=fs)
         if distort_seed is not None:
             key = jax.random.fold_in(jax.random.PRNGKey(distort_seed), number)
             recording, _, _ = distort_recording(recording, key=key)
-        results = run_schemes(recording, params, schemes=SCHEMES, max_steps=512, gyro_bias="none")
+        results = run_schemes(recording, params, schemes=schemes, max_steps=512, gyro_bias="none")
         results["phone_ahrs"] = drive_with_heading(
-            results["online"],
+            results[schemes[0]],
             recording,
             reference.ahrs_t_s,
             reference.ahrs_heading_rad,
