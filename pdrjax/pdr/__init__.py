@@ -21,6 +21,7 @@ from pdrjax.pdr.pipeline import SCHEMES as SCHEMES
 from pdrjax.pdr.pipeline import PdrParams as PdrParams
 from pdrjax.pdr.pipeline import PdrResult as PdrResult
 from pdrjax.pdr.pipeline import calibration_samples as calibration_samples
+from pdrjax.pdr.pipeline import fit_calibration as fit_calibration
 from pdrjax.pdr.pipeline import run as run
 from pdrjax.pdr.pipeline import run_schemes as run_schemes
 from pdrjax.pdr.smooth import Relaxation as Relaxation
@@ -49,6 +50,7 @@ __all__ = [
     "detect_steps",
     "evaluate",
     "filtfilt",
+    "fit_calibration",
     "fuse_heading",
     "gyro_attitude",
     "heading_rmse",

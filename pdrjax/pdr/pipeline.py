@@ -32,7 +32,15 @@ from pdrjax.pdr.steps import Steps, detect_steps
 from pdrjax.pdr.trajectory import closed_loop_error_percent, dead_reckon
 from pdrjax.types import Recording
 
-__all__ = ["SCHEMES", "PdrParams", "PdrResult", "calibration_samples", "run", "run_schemes"]
+__all__ = [
+    "SCHEMES",
+    "PdrParams",
+    "PdrResult",
+    "calibration_samples",
+    "fit_calibration",
+    "run",
+    "run_schemes",
+]
 
 Scheme = Literal["uncalibrated", "initial", "online", "gyro_only", "mag_only"]
 # Where the gyro bias comes from: the mean rate of the still phase, or nowhere (the gyroscope is
@@ -154,7 +162,11 @@ def calibration_samples(
     return mag[index], used & mask[index]
 
 
-def _fit_calibration(recording: Recording, max_samples: int) -> EllipsoidFit:
+def fit_calibration(recording: Recording, max_calibration_samples: int = 4096) -> EllipsoidFit:
+    """The ellipsoid fit of the recording's calibration phase, as the schemes use it (never raises;
+    check ``ok``). Compute it once and pass it as ``fit=`` when the pipeline runs many times on the
+    same recording, e.g. while fitting `PdrParams`: the fit does not depend on them."""
+    max_samples = max_calibration_samples
     samples, sample_mask = calibration_samples(
         recording.mag, recording.calibration & recording.valid, max_samples
     )
@@ -182,7 +194,7 @@ def _prepare(
     first_walk = jnp.argmax(walk)
     still = still & (jnp.arange(still.shape[0]) < first_walk)
 
-    fit = _fit_calibration(recording, max_samples) if fit is None else fit
+    fit = fit_calibration(recording, max_samples) if fit is None else fit
     if scheme == "uncalibrated":
         field = recording.mag
     else:
@@ -270,7 +282,7 @@ def run_schemes(
     unknown = [s for s in schemes if s not in SCHEMES]
     if unknown:
         raise ValueError(f"run_schemes: schemes must be among {SCHEMES}, got {unknown}")
-    fit = _fit_calibration(recording, max_calibration_samples)
+    fit = fit_calibration(recording, max_calibration_samples)
     return {
         scheme: _run_prepared(
             recording,

@@ -125,12 +125,14 @@ def run_smooth(
     interval_window: int = 128,
     max_calibration_samples: int = 4096,
     gyro_bias: GyroBias = "still",
+    fit: EllipsoidFit | None = None,
 ) -> SmoothPdrResult:
     """Run the relaxed pipeline (see the module docstring); differentiate a loss of its output.
 
     Same schemes, inputs and errors as `run`. ``relaxation`` defaults to `Relaxation()`;
     `Relaxation.hard` reproduces `run`. ``interval_window`` (static) is how many past samples the
     minimum-interval test looks at; it must exceed ``T_th · f_s`` (checked on concrete input).
+    ``fit`` is a precomputed `pdrjax.pdr.fit_calibration` of this recording (default: fitted here).
     """
     params = PdrParams() if params is None else params
     relax = Relaxation() if relaxation is None else relaxation
@@ -143,7 +145,7 @@ def run_smooth(
                 f"run_smooth: min_interval_s · fs = {needed:.0f} samples does not fit interval_window="
                 f"{interval_window}; pass interval_window={int(needed) + 2} or more"
             )
-    prepared = _prepare(recording, params, scheme, max_calibration_samples, gyro_bias=gyro_bias)
+    prepared = _prepare(recording, params, scheme, max_calibration_samples, fit, gyro_bias)
     lags = jnp.arange(1, interval_window + 1)
     dtype = recording.acc.dtype
     fs = jnp.asarray(recording.fs, dtype)

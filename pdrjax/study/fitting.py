@@ -23,7 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 
-from pdrjax.pdr import PdrParams, Relaxation, run, run_smooth
+from pdrjax.pdr import PdrParams, Relaxation, fit_calibration, run, run_smooth
 from pdrjax.types import Recording
 
 __all__ = [
@@ -150,17 +150,20 @@ def fit_pdr_params(
     # The recordings travel as the solver's args, not in a closure: closed-over arrays would be
     # compiled in as constants, and XLA then spends minutes constant-folding a real recording.
     def residuals(z, data):
-        batch, distance_m, end_m = data
+        batch, fits, distance_m, end_m = data
         p = _set_params(params, names, to_params(z))
         results = jax.vmap(
-            lambda r: run_smooth(r, p, scheme=scheme, relaxation=relaxation, gyro_bias=gyro_bias)
-        )(batch)
+            lambda r, f: run_smooth(r, p, scheme=scheme, relaxation=relaxation, gyro_bias=gyro_bias, fit=f)
+        )(batch, fits)
         parts = [(results.distance_m - distance_m) / distance_m]
         if end_m is not None:
             parts.append(((results.positions_m[:, -1] - end_m) / distance_m[:, None]).ravel())
         return jnp.concatenate(parts)
 
-    data = (recordings, distance, end)
+    # The calibration fits do not depend on the parameters: fitted once, outside the differentiated
+    # residual (differentiating through the inner Levenberg–Marquardt would only cost compile time).
+    fits = eqx.filter_jit(jax.vmap(fit_calibration))(recordings)
+    data = (recordings, fits, distance, end)
     fraction = (start - lo) / (hi - lo)
     z0 = jnp.log(fraction) - jnp.log1p(-fraction)
     solver = optx.LevenbergMarquardt(rtol=rtol, atol=atol)
