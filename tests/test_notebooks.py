@@ -22,6 +22,7 @@ SMALL = {
     "PDRJAX_NOTEBOOK_SHORT": "1",  # a 30 m lap instead of the paper's 350 m
     "PDRJAX_NOTEBOOK_BOOTSTRAP": "4",
     "PDRJAX_NOTEBOOK_SEED": "0",
+    "PDRJAX_NOTEBOOK_FOLDS": "1",  # 03: one held-out direction (the swap repeats the same code)
 }
 
 

@@ -281,7 +281,7 @@ def cross_validate(
     fold per route). ``gyro_bias`` goes to the pipeline, ``max_steps`` to the gradient fit. Random search gets the budget the gradient fit used
     (its iterations × (1 + number of parameters), the forward passes of a Jacobian step) unless
     ``random_samples`` is given. Returns one dict per fold and method: ``fold``, ``method``,
-    ``train_rms``, ``held_out_rms``, ``evaluations``, the fitted values.
+    ``train_rms``, ``held_out_rms`` (both with the exact pipeline), ``evaluations``, the fitted values.
     """
     num = int(recordings.acc.shape[0])
     if not 2 <= folds <= num:
@@ -317,7 +317,14 @@ def cross_validate(
             gyro_bias=gyro_bias,
         )
         for method, fitted, train_rms, evaluations in [
-            ("gradient", fit.params, fit.residual_rms, fit.num_steps * (1 + len(names))),
+            # Both training scores with the exact pipeline, like the held-out ones (fit.residual_rms
+            # is the relaxed pipeline's, which can differ from the exact one by a factor of two).
+            (
+                "gradient",
+                fit.params,
+                held_out_rms(train_recordings, train_targets, fit.params, scheme, gyro_bias),
+                fit.num_steps * (1 + len(names)),
+            ),
             ("random", searched, searched_rms, budget),
         ]:
             rows.append(
