@@ -8,7 +8,8 @@ __all__ = ["load_mat"]
 
 
 def load_mat(path: Path, source: str) -> dict:
-    """The variables of a MAT v4/v5/v7 file as nested dicts and arrays (``scipy.io.loadmat``, cells simplified).
+    """The variables of a MAT v4/v5/v7 file as nested dicts and arrays (``scipy.io.loadmat``, cells
+    simplified), without MATLAB's ``__header__``-style metadata entries.
 
     Raises:
         ImportError: scipy is not installed.
@@ -22,7 +23,7 @@ def load_mat(path: Path, source: str) -> dict:
             "pip install pdrjax[io]"
         ) from None
     try:
-        return scipy.io.loadmat(path, simplify_cells=True)
+        variables = scipy.io.loadmat(path, simplify_cells=True)
     except NotImplementedError:
         raise ValueError(
             f"{source}: {path.name} is a MATLAB v7.3 (HDF5) file; re-save it in MATLAB with save(..., '-v7')"
@@ -32,3 +33,4 @@ def load_mat(path: Path, source: str) -> dict:
             f"{source}: {path.name} could not be read as a MATLAB .mat file ({exc}); is it truncated, or not "
             "a .mat file?"
         ) from None
+    return {name: value for name, value in variables.items() if not name.startswith("__")}

@@ -38,7 +38,7 @@ from pathlib import Path
 import numpy as np
 
 from pdrjax.io._matfile import load_mat
-from pdrjax.io.streams import Span, build_recording
+from pdrjax.io.streams import Span, build_recording, runs
 from pdrjax.types import Recording
 
 __all__ = ["BroadReference", "load_broad"]
@@ -80,11 +80,6 @@ class BroadReference:
     movement: np.ndarray
 
 
-def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
-    edges = np.flatnonzero(np.diff(np.concatenate([[0], mask.astype(np.int8), [0]])))
-    return [(int(a), int(b)) for a, b in zip(edges[::2], edges[1::2], strict=True)]
-
-
 def load_broad(
     path: str | Path,
     *,
@@ -118,7 +113,7 @@ def load_broad(
     if not path.exists():
         raise FileNotFoundError(f"load_broad: {path} does not exist")
     source = f"load_broad: {path.name}"
-    variables = {k: v for k, v in load_mat(path, source).items() if not k.startswith("__")}
+    variables = load_mat(path, source)
     missing = [name for name in (*_FIELDS, "sampling_rate") if name not in variables]
     if missing:
         raise ValueError(
@@ -149,11 +144,12 @@ def load_broad(
     t = np.arange(n) / rate
     movement = arrays["movement"][:, 0] > 0
     half = 0.5 / rate  # spans padded by half a sample select exactly the file's samples on its own clock
-    runs = _runs(movement)
+    movement_runs = runs(movement)
     if walk is None:
-        walk = [(t[a] - half, t[b - 1] + half) for a, b in runs]
-    if still is None and runs:
-        still = [(t[0] - half, t[runs[0][0]] - half)] if runs[0][0] > 0 else []
+        walk = [(t[a] - half, t[b - 1] + half) for a, b in movement_runs]
+    if still is None and movement_runs:
+        first = movement_runs[0][0]
+        still = [(t[0] - half, t[first] - half)] if first > 0 else []
     recording = build_recording(
         {name: (t, arrays[f"imu_{name}"]) for name in ("acc", "gyr", "mag")},
         source,

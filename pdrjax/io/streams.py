@@ -17,7 +17,6 @@ the simulator also produces:
 
 from __future__ import annotations
 
-import itertools
 from dataclasses import dataclass
 
 import jax.numpy as jnp
@@ -33,6 +32,7 @@ __all__ = [
     "check_stream",
     "detect_phases",
     "resample",
+    "runs",
     "to_si",
 ]
 
@@ -123,13 +123,18 @@ def _moving_mean(x: np.ndarray, width: int) -> np.ndarray:
     return np.convolve(padded, kernel, mode="valid")
 
 
+def runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """The ``[start, end)`` sample ranges of the True runs of a boolean mask, in order."""
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], np.asarray(mask).astype(np.int8), [0]])))
+    return [(int(a), int(b)) for a, b in zip(edges[::2], edges[1::2], strict=True)]
+
+
 def _close_gaps(mask: np.ndarray, width: int) -> np.ndarray:
     """Fill False runs shorter than ``width`` samples that lie between True samples."""
     out = mask.copy()
-    idx = np.flatnonzero(mask)
-    for a, b in itertools.pairwise(idx):
-        if 1 < b - a <= width:
-            out[a:b] = True
+    for start, end in runs(~mask):
+        if 0 < start and end < mask.shape[0] and end - start < width:
+            out[start:end] = True
     return out
 
 
@@ -184,8 +189,7 @@ def detect_phases(
 def _drop_short(mask: np.ndarray, min_len: int) -> np.ndarray:
     """Keep only True runs of at least ``min_len`` samples."""
     out = np.zeros_like(mask)
-    edges = np.flatnonzero(np.diff(np.concatenate([[0], mask.astype(np.int8), [0]])))
-    for start, end in zip(edges[::2], edges[1::2], strict=True):
+    for start, end in runs(mask):
         if end - start >= min_len:
             out[start:end] = True
     return out

@@ -243,7 +243,7 @@ def _find_mocap(directory: Path) -> Path | None:
 
 
 def _read_mocap(path: Path, offset_s: float, source: str) -> TyrexMocap:
-    variables = {k: v for k, v in load_mat(path, source).items() if not k.startswith("__")}
+    variables = load_mat(path, source)
     capture = next((v for v in variables.values() if isinstance(v, dict) and "RigidBodies" in v), None)
     if capture is None:
         raise ValueError(
