@@ -170,7 +170,8 @@ def fit_pdr_params(
     solution = optx.least_squares(residuals, solver, z0, data, max_steps=max_steps, throw=False)
     z = solution.value
     values = to_params(z)
-    r = eqx.filter_jit(residuals)(z, data)
+    residuals_jit = eqx.filter_jit(residuals)  # one compile for both evaluations below
+    r = residuals_jit(z, data)
     jacobian_z = eqx.filter_jit(jax.jacfwd(residuals))(z, data)
     # dp/dz of the bounded map; J_p = J_z / (dp/dz) column by column.
     slope = (hi - lo) * jax.nn.sigmoid(z) * (1 - jax.nn.sigmoid(z))
@@ -186,7 +187,7 @@ def fit_pdr_params(
         std={n: float(s) for n, s in zip(names, std, strict=True)},
         params=_set_params(params, names, values),
         residual_rms=float(jnp.sqrt(jnp.mean(r**2))),
-        initial_residual_rms=float(jnp.sqrt(jnp.mean(eqx.filter_jit(residuals)(z0, data) ** 2))),
+        initial_residual_rms=float(jnp.sqrt(jnp.mean(residuals_jit(z0, data) ** 2))),
         num_steps=int(solution.stats["num_steps"]),
         converged=bool(solution.result == optx.RESULTS.successful),
         at_bound=tuple(n for n, flag in zip(names, np.asarray(near), strict=True) if flag),
@@ -212,6 +213,17 @@ def _exact_residuals(
     return jnp.concatenate(parts)
 
 
+@eqx.filter_jit
+def _exact_rms(recordings: Recording, goals: dict, params: PdrParams, scheme: str, gyro_bias: str):
+    # Jitted once at module level with the recordings as arguments: a per-call wrapper or a closure
+    # over them would recompile on every call (and fold the recordings in as constants).
+    return jnp.sqrt(jnp.mean(_exact_residuals(recordings, goals, params, scheme, gyro_bias) ** 2))
+
+
+def _goals(targets: Mapping[str, jax.Array]) -> dict:
+    return {k: jnp.asarray(v) for k, v in targets.items() if v is not None}
+
+
 def held_out_rms(
     recordings: Recording,
     targets: Mapping[str, jax.Array],
@@ -220,9 +232,7 @@ def held_out_rms(
     gyro_bias: str = "still",
 ) -> float:
     """RMS of the fit's residuals on (other) recordings with the exact pipeline: the held-out score."""
-    goals = {k: jnp.asarray(v) for k, v in targets.items() if v is not None}
-    residuals = eqx.filter_jit(_exact_residuals)(recordings, goals, params, scheme, gyro_bias)
-    return float(jnp.sqrt(jnp.mean(residuals**2)))
+    return float(_exact_rms(recordings, _goals(targets), params, scheme, gyro_bias))
 
 
 def random_search(
@@ -250,14 +260,13 @@ def random_search(
     lo = jnp.asarray([bounds[n][0] for n in names], dtype)
     hi = jnp.asarray([bounds[n][1] for n in names], dtype)
     draws = lo[None, :] + (hi - lo)[None, :] * jax.random.uniform(key, (num_samples, len(names)), dtype)
-    score = jax.jit(
-        lambda v: jnp.sqrt(
-            jnp.mean(
-                _exact_residuals(recordings, targets, _set_params(params, names, v), scheme, gyro_bias) ** 2
-            )
-        )
+    goals = _goals(targets)
+    scores = np.array(
+        [
+            float(_exact_rms(recordings, goals, _set_params(params, names, v), scheme, gyro_bias))
+            for v in draws
+        ]
     )
-    scores = np.array([float(score(v)) for v in draws])
     best = int(np.nanargmin(scores))
     return _set_params(params, names, draws[best]), float(scores[best])
 
@@ -293,8 +302,8 @@ def cross_validate(
     for fold in range(folds):
         test, train = index[index % folds == fold], index[index % folds != fold]
         take = lambda tree, rows_: jax.tree.map(lambda x: x[rows_], tree)  # noqa: E731
-        train_targets = {k: jnp.asarray(v)[train] for k, v in targets.items() if v is not None}
-        test_targets = {k: jnp.asarray(v)[test] for k, v in targets.items() if v is not None}
+        train_targets = {k: v[train] for k, v in _goals(targets).items()}
+        test_targets = {k: v[test] for k, v in _goals(targets).items()}
         train_recordings, test_recordings = take(recordings, train), take(recordings, test)
         fit = fit_pdr_params(
             train_recordings,
