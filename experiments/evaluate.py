@@ -145,8 +145,7 @@ def main(argv: list[str] | None = None) -> None:
         sys.path.insert(0, str(ROOT / "experiments"))
         import ipol_step_f1
 
-        sys.argv = ["ipol_step_f1.py", str(args.dir)]
-        ipol_step_f1.main()
+        ipol_step_f1.main(args.dir)
         return
     params = ipin_params(args.params, args.set)
     frame = evaluate_ipin(ipin_logs(args.dirs), params, fs=args.fs, distort_seed=args.distort)

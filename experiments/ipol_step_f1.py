@@ -17,9 +17,11 @@ from pdrjax.io import load_ipol
 from pdrjax.pdr import detect_steps, step_scores
 
 
-def main() -> None:
-    root = Path(__file__).resolve().parent.parent
-    directory = Path(sys.argv[1]) if len(sys.argv) > 1 else root / "data" / "ipol_gait_lowback"
+def main(directory: Path | None = None) -> None:
+    """Score the trials in ``directory`` (default: the first command-line argument, else the vendored ones)."""
+    if directory is None:
+        root = Path(__file__).resolve().parent.parent
+        directory = Path(sys.argv[1]) if len(sys.argv) > 1 else root / "data" / "ipol_gait_lowback"
     per_subject = defaultdict(list)
     scores = []
     for path in sorted(directory.glob("*_lb.txt")):

@@ -166,9 +166,8 @@ def fit_calibration(recording: Recording, max_calibration_samples: int = 4096) -
     """The ellipsoid fit of the recording's calibration phase, as the schemes use it (never raises;
     check ``ok``). Compute it once and pass it as ``fit=`` when the pipeline runs many times on the
     same recording, e.g. while fitting `PdrParams`: the fit does not depend on them."""
-    max_samples = max_calibration_samples
     samples, sample_mask = calibration_samples(
-        recording.mag, recording.calibration & recording.valid, max_samples
+        recording.mag, recording.calibration & recording.valid, max_calibration_samples
     )
     return fit_ellipsoid(samples, mask=sample_mask, throw=False)
 
@@ -213,9 +212,7 @@ def _prepare(
             )
             field = track.corrected_uT
 
-    bias = _masked_mean(recording.gyr, still)
-    if gyro_bias == "none":
-        bias = jnp.zeros_like(bias)
+    bias = jnp.zeros(3, recording.gyr.dtype) if gyro_bias == "none" else _masked_mean(recording.gyr, still)
     roll0, pitch0 = tilt_from_gravity(_masked_mean(recording.acc, still))
     heading0 = magnetic_heading(_masked_mean(field, still), roll0, pitch0, params.declination_rad)
     initial = geometry.quat_from_euler(roll0, pitch0, heading0)

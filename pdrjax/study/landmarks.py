@@ -146,10 +146,10 @@ def stack_recordings(recordings: Sequence[Recording]) -> Recording:
             if x.ndim == 0:
                 return x
             widths = [(0, extra)] + [(0, 0)] * (x.ndim - 1)
-            fill = False if x.dtype == bool else None
-            return (
-                jnp.pad(x, widths, mode="edge") if fill is None else jnp.pad(x, widths, constant_values=fill)
-            )
+            # Masks are False on the padding; signals repeat their last sample (finite, inert).
+            if x.dtype == bool:
+                return jnp.pad(x, widths, constant_values=False)
+            return jnp.pad(x, widths, mode="edge")
 
         return jax.tree.map(grow, r)
 
