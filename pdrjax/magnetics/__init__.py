@@ -1,5 +1,5 @@
-"""Magnetometer error model (Eq. 1–10), initial calibration by ellipsoid fitting, online residual-bias UKF
-(Eq. 11–24)."""
+"""Magnetometer error model (Eq. 1–10), initial calibration by ellipsoid fitting (or a hard-iron-only sphere),
+online residual-bias UKF (Eq. 11–24)."""
 
 from pdrjax.magnetics.ellipsoid import NUM_PARAMETERS as NUM_PARAMETERS
 from pdrjax.magnetics.ellipsoid import EllipsoidFit as EllipsoidFit
@@ -14,6 +14,8 @@ from pdrjax.magnetics.error_model import undistort as undistort
 from pdrjax.magnetics.online import BiasTrack as BiasTrack
 from pdrjax.magnetics.online import residual_bias_model as residual_bias_model
 from pdrjax.magnetics.online import track_residual_bias as track_residual_bias
+from pdrjax.magnetics.sphere import SphereFit as SphereFit
+from pdrjax.magnetics.sphere import fit_sphere as fit_sphere
 
 __all__ = [
     "NUM_PARAMETERS",
@@ -22,8 +24,10 @@ __all__ = [
     "ErrorRanges",
     "FitResult",
     "MagneticErrors",
+    "SphereFit",
     "distort",
     "fit_ellipsoid",
+    "fit_sphere",
     "non_orthogonality_matrix",
     "residual_bias_model",
     "sample_errors",
