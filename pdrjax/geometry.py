@@ -40,6 +40,7 @@ __all__ = [
     "angle_diff",
     "circular_mean",
     "euler_from_matrix",
+    "fit_rotation",
     "heading_from_quat",
     "matrix_from_euler",
     "quat_conjugate",
@@ -421,6 +422,42 @@ def quat_propagate(
     dt = jnp.asarray(dt, dtype=omega.dtype)
     omega, dt = _broadcast_batch(omega, dt, 1, 0)
     return quat_normalize(quat_multiply(q, quat_from_rotvec(omega * dt[..., None])))
+
+
+def fit_rotation(
+    source: Float[ArrayLike, "... N 3"],
+    target: Float[ArrayLike, "... N 3"],
+    weights: Float[ArrayLike, "... N"] | None = None,
+) -> Float[Array, "... 3 3"]:
+    """The rotation R minimising Σ w_i |target_i − R source_i|² (Wahba's problem; the Kabsch/SVD solution).
+
+    With ``H = Σ w_i target_i source_iᵀ = U S Vᵀ``, ``R = U diag(1, 1, d) Vᵀ`` where ``d = det(U Vᵀ)``
+    keeps R a proper rotation (never a reflection). R is unique when the vectors span at least two
+    directions; for vectors along one line (or none) any rotation about that line fits and the one
+    returned is arbitrary. Unlike the rest of the module its gradient is not finite everywhere: the SVD's
+    is undefined where two singular values of H coincide.
+
+    Args:
+        source: vectors in the frame R maps from, ``(..., N, 3)``, any unit.
+        target: the same vectors measured in the frame R maps to, ``(..., N, 3)``, same unit; batch
+            dimensions broadcast with those of source.
+        weights: non-negative weights ``(..., N)`` (cast to source's dtype); None for equal weights.
+            A zero weight excludes a pair, but its vectors must still be finite.
+
+    Returns:
+        R, ``(..., 3, 3)``, with ``target ≈ R @ source``.
+    """
+    source, target = _broadcast_batch(_float(source), _float(target), 2, 2)
+    if weights is None:
+        weights = jnp.ones(source.shape[:-1], dtype=source.dtype)
+    weights = jnp.broadcast_to(jnp.asarray(weights, dtype=source.dtype), source.shape[:-1])
+    H = jnp.einsum("...ni,...nj->...ij", target * weights[..., None], source)
+    U, _, Vt = jnp.linalg.svd(H)
+    # det(U Vᵀ) = ±1; a reflection is turned into the nearest rotation by flipping the weakest axis.
+    det = jnp.linalg.det(U @ Vt)
+    ones = jnp.ones_like(det)
+    flip = jnp.stack([ones, ones, jnp.where(det < 0, -ones, ones)], axis=-1)
+    return (U * flip[..., None, :]) @ Vt
 
 
 # ---------------------------------------------------------------------------------------------- angles
