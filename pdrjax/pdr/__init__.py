@@ -3,6 +3,10 @@
 `run` is the exact pipeline (evaluate with it); `run_smooth` its differentiable relaxation (fit with it).
 """
 
+from pdrjax.pdr.disturbance import REASONS as REASONS
+from pdrjax.pdr.disturbance import Disturbance as Disturbance
+from pdrjax.pdr.disturbance import DisturbanceTests as DisturbanceTests
+from pdrjax.pdr.disturbance import detect_disturbance as detect_disturbance
 from pdrjax.pdr.filtering import butter2_lowpass as butter2_lowpass
 from pdrjax.pdr.filtering import filtfilt as filtfilt
 from pdrjax.pdr.fusion import fuse_heading as fuse_heading
@@ -24,6 +28,11 @@ from pdrjax.pdr.pipeline import calibration_samples as calibration_samples
 from pdrjax.pdr.pipeline import fit_calibration as fit_calibration
 from pdrjax.pdr.pipeline import run as run
 from pdrjax.pdr.pipeline import run_schemes as run_schemes
+from pdrjax.pdr.robust_heading import HeadingFilterParams as HeadingFilterParams
+from pdrjax.pdr.robust_heading import HeadingTrack as HeadingTrack
+from pdrjax.pdr.robust_heading import RobustHeading as RobustHeading
+from pdrjax.pdr.robust_heading import heading_filter as heading_filter
+from pdrjax.pdr.robust_heading import robust_heading as robust_heading
 from pdrjax.pdr.smooth import Relaxation as Relaxation
 from pdrjax.pdr.smooth import SmoothPdrResult as SmoothPdrResult
 from pdrjax.pdr.smooth import run_smooth as run_smooth
@@ -34,11 +43,17 @@ from pdrjax.pdr.trajectory import closed_loop_error_percent as closed_loop_error
 from pdrjax.pdr.trajectory import dead_reckon as dead_reckon
 
 __all__ = [
+    "REASONS",
     "SCHEMES",
+    "Disturbance",
+    "DisturbanceTests",
+    "HeadingFilterParams",
+    "HeadingTrack",
     "Metrics",
     "PdrParams",
     "PdrResult",
     "Relaxation",
+    "RobustHeading",
     "SmoothPdrResult",
     "StepScores",
     "Steps",
@@ -47,16 +62,19 @@ __all__ = [
     "calibration_samples",
     "closed_loop_error_percent",
     "dead_reckon",
+    "detect_disturbance",
     "detect_steps",
     "evaluate",
     "filtfilt",
     "fit_calibration",
     "fuse_heading",
     "gyro_attitude",
+    "heading_filter",
     "heading_rmse",
     "magnetic_heading",
     "match_events",
     "positions_at",
+    "robust_heading",
     "run",
     "run_schemes",
     "run_smooth",

@@ -1,0 +1,200 @@
+"""Per-sample detection of magnetic disturbances, with the reason for every decision.
+
+A calibrated magnetometer measures the Earth's field only where nothing else is near; steel, motors and
+electronics indoors add fields of several µT to tens of µT that turn the magnetic heading by tens of
+degrees. Four tests look for that, each on its own evidence, and every sample records which ones failed
+(a bit mask, `REASONS`), so a gate never fails silently:
+
+- ``magnitude``: ``| |B| − F |`` above ``magnitude_tol_uT``, F the reference field strength;
+- ``dip``: the angle between the field and the horizontal plane (the inclination, positive when the
+  field points down, as in the northern hemisphere) departs from the reference by more than
+  ``dip_tol_rad``; the vertical is the attitude's up direction, i.e. gravity from the accelerometer
+  through the gyro-aided tilt estimate (the raw accelerometer carries the walker's accelerations);
+- ``nis``: the residual-bias UKF rejected the sample by its innovation gate
+  (`pdrjax.magnetics.track_residual_bias` with ``gate_probability``), i.e. the field is inconsistent
+  with the bias it has tracked so far;
+- ``heading_rate``: over the last ``window_s`` the magnetic heading turned by more than
+  ``heading_rate_tol_rad`` away from what the gyro says it turned. This is the per-sample form of the
+  consistency test in the paper's Eq. 33 (``|Δψ_m| ≤ |Δψ_g|``, per step), compared as a difference so
+  that a turn cannot hide a disturbance.
+
+A sample is ``disturbed`` when a test fails there or failed less than ``hold_s`` ago (bit ``hold``):
+the field must pass every test for ``hold_s`` before it is trusted again, so a decision does not
+flicker at the edge of a disturbance.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, ArrayLike, Bool, Float, Int
+
+from pdrjax import geometry
+from pdrjax._platform import is_traced
+from pdrjax.pdr.heading import magnetic_heading
+
+__all__ = ["REASONS", "Disturbance", "DisturbanceTests", "detect_disturbance", "inclination"]
+
+REASONS = {"magnitude": 1, "dip": 2, "nis": 4, "heading_rate": 8, "hold": 16}
+"""Bit of each reason in `Disturbance.reasons`."""
+
+
+class DisturbanceTests(eqx.Module):
+    """Thresholds of `detect_disturbance`. Give them as arrays to sweep them without recompiling; the
+    window and hold durations are static (they set lengths in samples).
+
+    Defaults: 5 µT is ~10 % of the Earth's field, above the slow residual-bias drift of a calibrated
+    phone or module (a few µT). 5° of heading change in 1 s is several times the noise of a consumer
+    magnetometer (~0.6 µT, i.e. ~0.7° on a 50 µT field). 8° of dip: the dip also carries the error of
+    the tilt estimate, and on the hand-held Tyrex texting walks undisturbed stretches reach ±7°
+    (4° flagged 9 % of the clean walk; chosen on those two development walks, not held out).
+    """
+
+    magnitude_tol_uT: Float[ArrayLike, ""] = 5.0
+    dip_tol_rad: Float[ArrayLike, ""] = float(np.deg2rad(8.0))
+    heading_rate_tol_rad: Float[ArrayLike, ""] = float(np.deg2rad(5.0))
+    window_s: float = eqx.field(default=1.0, static=True)
+    hold_s: float = eqx.field(default=1.0, static=True)
+
+
+class Disturbance(eqx.Module):
+    """Output of `detect_disturbance`, time first; ``(T,)`` each.
+
+    Attributes:
+        disturbed: True where the field is not trusted.
+        reasons: bit mask of `REASONS` per sample (0 where trusted or outside the mask).
+        magnitude_error_uT: ``|B| − F``, µT.
+        dip_error_rad: inclination minus the reference's, rad.
+        heading_rate_error_rad: magnetic minus gyro heading change over the window, rad.
+        mask: the samples that were tested.
+    """
+
+    disturbed: Bool[Array, " T"]
+    reasons: Int[Array, " T"]
+    magnitude_error_uT: Float[Array, " T"]
+    dip_error_rad: Float[Array, " T"]
+    heading_rate_error_rad: Float[Array, " T"]
+    mask: Bool[Array, " T"]
+
+    def counts(self) -> dict[str, int]:
+        """Samples per reason, and ``disturbed``/``tested`` totals (concrete input; one walk)."""
+        reasons = np.asarray(self.reasons)
+        mask = np.asarray(self.mask)
+        out = {name: int(((reasons & bit) != 0)[mask].sum()) for name, bit in REASONS.items()}
+        out["disturbed"] = int(np.asarray(self.disturbed)[mask].sum())
+        out["tested"] = int(mask.sum())
+        return out
+
+    def explain(self, index: int) -> list[str]:
+        """The reasons (names) of sample ``index``'s decision; empty where the field was trusted."""
+        bits = int(np.asarray(self.reasons)[index])
+        return [name for name, bit in REASONS.items() if bits & bit]
+
+
+def inclination(
+    field_body: Float[ArrayLike, "... 3"], up_body: Float[ArrayLike, "... 3"]
+) -> Float[Array, "..."]:
+    """Inclination (dip) of a field: its angle below the horizontal plane, rad (positive pointing down)."""
+    field_body, up_body = jnp.asarray(field_body), jnp.asarray(up_body)
+    norm = jnp.linalg.norm(field_body, axis=-1) * jnp.linalg.norm(up_body, axis=-1)
+    sine = -jnp.sum(field_body * up_body, axis=-1) / jnp.where(norm > 0, norm, 1.0)
+    return jnp.arcsin(jnp.clip(sine, -1.0, 1.0))
+
+
+def _window_change(x: Array, lag: int) -> Array:
+    """Wrap-aware change of an angle series over the last ``lag`` samples (0 for the first ``lag``)."""
+    previous = jnp.concatenate([jnp.broadcast_to(x[:1], (lag,)), x[:-lag]])
+    return geometry.angle_diff(x, previous)
+
+
+def detect_disturbance(
+    field_body_uT: Float[Array, "T 3"],
+    attitude: Float[Array, "T 4"],
+    fs: Float[ArrayLike, ""],
+    *,
+    reference_field_uT: Float[ArrayLike, ""],
+    reference_dip_rad: Float[ArrayLike, ""],
+    nis_rejected: Bool[Array, " T"] | None = None,
+    mask: Bool[Array, " T"] | None = None,
+    tests: DisturbanceTests | None = None,
+    sample_rate_hz: float | None = None,
+) -> Disturbance:
+    """Test every sample of a calibrated field for a disturbance (see the module docstring).
+
+    Args:
+        field_body_uT: ``(T, 3)`` calibrated field in the body frame, µT.
+        attitude: ``(T, 4)`` body-to-nav attitude from the gyro (tilt aided by gravity); its roll and
+            pitch level the field, its up direction gives the dip, its heading changes are the gyro's.
+        fs: sampling rate, Hz (traced).
+        reference_field_uT, reference_dip_rad: the undisturbed field's strength and inclination (e.g.
+            from the still phase before the walk, or from a geomagnetic model).
+        nis_rejected: ``(T,)`` samples rejected by the residual-bias filter's innovation gate
+            (`pdrjax.magnetics.BiasTrack.gated`); None skips the NIS test.
+        mask: ``(T,)`` samples to test (e.g. the walk); others are left undisturbed with no reason.
+        tests: the thresholds (default `DisturbanceTests()`).
+        sample_rate_hz: the rate as a Python number (static), which sets the window and hold lengths in
+            samples; defaults to ``fs`` when that is concrete.
+
+    Returns:
+        A `Disturbance`.
+    """
+    num = field_body_uT.shape[0]
+    if field_body_uT.ndim != 2 or field_body_uT.shape[1] != 3 or attitude.shape != (num, 4):
+        raise ValueError(
+            "detect_disturbance: field_body_uT must be (T, 3) and attitude (T, 4); got "
+            f"{field_body_uT.shape} and {attitude.shape}"
+        )
+    if sample_rate_hz is None:
+        if is_traced(fs):
+            raise ValueError(
+                "detect_disturbance: fs is traced here; pass sample_rate_hz (a Python float) too"
+            )
+        sample_rate_hz = float(np.asarray(fs))
+    tests = DisturbanceTests() if tests is None else tests
+    mask = jnp.ones(num, bool) if mask is None else jnp.asarray(mask, bool)
+    lag = max(1, round(tests.window_s * sample_rate_hz))
+    hold = max(0, round(tests.hold_s * sample_rate_hz))
+    return _detect(
+        field_body_uT, attitude, reference_field_uT, reference_dip_rad, nis_rejected, mask, tests, lag, hold
+    )
+
+
+@eqx.filter_jit
+def _detect(
+    field_body_uT, attitude, reference_field_uT, reference_dip_rad, nis_rejected, mask, tests, lag, hold
+):
+    num = field_body_uT.shape[0]
+    dtype = field_body_uT.dtype
+    magnitude_error = jnp.linalg.norm(field_body_uT, axis=-1) - jnp.asarray(reference_field_uT, dtype)
+    up_body = geometry.quat_rotate(geometry.quat_conjugate(attitude), jnp.array([0.0, 0.0, 1.0], dtype))
+    dip_error = inclination(field_body_uT, up_body) - jnp.asarray(reference_dip_rad, dtype)
+    # Heading of the levelled field (declination is irrelevant to a change of heading).
+    roll, pitch, _ = geometry.quat_to_euler(attitude)
+    mag_heading = magnetic_heading(field_body_uT, roll, pitch)
+    gyro_heading = geometry.heading_from_quat(attitude)
+    rate_error = geometry.angle_diff(_window_change(mag_heading, lag), _window_change(gyro_heading, lag))
+
+    failed = {
+        "magnitude": jnp.abs(magnitude_error) > tests.magnitude_tol_uT,
+        "dip": jnp.abs(dip_error) > tests.dip_tol_rad,
+        "nis": jnp.zeros(num, bool) if nis_rejected is None else nis_rejected,
+        "heading_rate": jnp.abs(rate_error) > tests.heading_rate_tol_rad,
+    }
+    reasons = sum(jnp.where(failed[name], REASONS[name], 0) for name in failed)
+    reasons = jnp.where(mask, reasons, 0)
+    any_failed = reasons != 0
+    # Hold: within `hold` samples after the last failure (causal, so an online user sees the same).
+    index = jnp.arange(num)
+    last_failure = jax.lax.cummax(jnp.where(any_failed, index, -(hold + 1)))
+    held = mask & ~any_failed & (index - last_failure <= hold)
+    reasons = reasons | jnp.where(held, REASONS["hold"], 0)
+    return Disturbance(
+        disturbed=reasons != 0,
+        reasons=reasons.astype(jnp.int32),
+        magnitude_error_uT=magnitude_error,
+        dip_error_rad=dip_error,
+        heading_rate_error_rad=rate_error,
+        mask=mask,
+    )

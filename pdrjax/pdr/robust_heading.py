@@ -1,0 +1,338 @@
+"""Heading that survives magnetic disturbances: gyro propagation, magnetometer updates only when trusted.
+
+Beyond the paper (whose per-step fusion, Eq. 33, stays in `pdrjax.pdr.fusion`). Per sample, a two-state
+Kalman filter carries the heading ψ and the bias b of the gyro's heading rate:
+
+- predict: ``ψ⁻ = ψ + Δψ_g − b Δt`` (``Δψ_g`` the gyro attitude's heading change over the sample),
+  ``b⁻ = b``, with random walks of ``gyro_noise_rad_sqrt_s`` on ψ and ``bias_walk_rad_s_sqrt_s`` on b;
+- update, only where `pdrjax.pdr.disturbance.detect_disturbance` trusts the field and the innovation
+  ``ν = wrap(ψ_m − ψ⁻)`` passes its own χ² gate: the magnetic heading ψ_m with variance
+  ``σ_m² · τ_c · fs`` per sample (σ_m the magnetic heading's error, τ_c its correlation time: the errors of
+  an indoor field are not white, so 100 samples a second carry the information of ~1/τ_c independent ones).
+
+While the field is disturbed the filter only predicts: the heading follows the gyro, the bias learned
+while the field was trusted keeps correcting it, and the variance grows. On recovery the gain is large
+again, but the correction of ψ per sample is capped at ``max_correction_rad_s / fs``: **no jump on
+recovery exceeds that bound** (default 3°/s, i.e. 0.03° per sample at 100 Hz), the heading slews towards
+the magnetometer instead. A capped update uses the reduced gain in the covariance update (Joseph form),
+so the variance stays that of the estimate actually made.
+
+`robust_heading` puts this together from a `Recording`: calibration (ellipsoid, then optionally the
+residual-bias UKF held while disturbed), gyro attitude, detection, the filter, and the attitude with its
+heading replaced.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, ArrayLike, Bool, Float
+
+from pdrjax import geometry
+from pdrjax.magnetics import EllipsoidFit, track_residual_bias
+from pdrjax.pdr.disturbance import Disturbance, DisturbanceTests, detect_disturbance, inclination
+from pdrjax.pdr.heading import gyro_attitude, magnetic_heading, tilt_from_gravity
+from pdrjax.types import Recording
+
+__all__ = [
+    "INITIAL_HEADING_STD_RAD",
+    "HeadingFilterParams",
+    "HeadingTrack",
+    "RobustHeading",
+    "heading_filter",
+    "robust_heading",
+]
+
+INITIAL_HEADING_STD_RAD = float(np.deg2rad(10.0))
+"""Default σ of the initial (magnetic) heading, rad."""
+
+
+class HeadingFilterParams(eqx.Module):
+    """Noise levels and bounds of `heading_filter` (give arrays to sweep without recompiling).
+
+    Defaults are for a consumer MEMS gyro (angle random walk ~0.3°/√s including tilt-estimation
+    errors folded into the heading) and an indoor magnetic heading good to ~5° with errors correlated
+    over ~1 s of walking.
+    """
+
+    gyro_noise_rad_sqrt_s: Float[ArrayLike, ""] = float(np.deg2rad(0.3))
+    bias_walk_rad_s_sqrt_s: Float[ArrayLike, ""] = float(np.deg2rad(0.002))
+    initial_bias_std_rad_s: Float[ArrayLike, ""] = float(np.deg2rad(0.2))
+    mag_heading_std_rad: Float[ArrayLike, ""] = float(np.deg2rad(5.0))
+    mag_correlation_s: Float[ArrayLike, ""] = 1.0
+    innovation_gate: Float[ArrayLike, ""] = 9.0  # χ²(1) at 0.9973, a 3σ innovation
+    max_correction_rad_s: Float[ArrayLike, ""] = float(np.deg2rad(3.0))
+
+
+class HeadingTrack(eqx.Module):
+    """Output of `heading_filter`, ``(T,)`` each.
+
+    Attributes:
+        heading_rad: the heading after each sample, rad from north, clockwise.
+        bias_rad_s: the estimated heading-rate bias of the gyro, rad/s (subtracted from its turn rate).
+        heading_std_rad: the filter's standard deviation of the heading, rad.
+        used: the magnetic heading updated the filter at this sample.
+        innovation_rejected: trusted by the detector but rejected by the innovation gate.
+        correction_rad: the change of heading the update made at this sample (bounded by
+            ``max_correction_rad_s / fs``).
+    """
+
+    heading_rad: Float[Array, " T"]
+    bias_rad_s: Float[Array, " T"]
+    heading_std_rad: Float[Array, " T"]
+    used: Bool[Array, " T"]
+    innovation_rejected: Bool[Array, " T"]
+    correction_rad: Float[Array, " T"]
+
+
+@eqx.filter_jit
+def heading_filter(
+    gyro_heading: Float[Array, " T"],
+    mag_heading: Float[Array, " T"],
+    trusted: Bool[Array, " T"],
+    fs: Float[ArrayLike, ""],
+    *,
+    initial_heading: Float[ArrayLike, ""],
+    initial_std_rad: Float[ArrayLike, ""] = INITIAL_HEADING_STD_RAD,
+    params: HeadingFilterParams | None = None,
+    mask: Bool[Array, " T"] | None = None,
+) -> HeadingTrack:
+    """Run the heading filter of the module docstring over one walk.
+
+    Args:
+        gyro_heading: ``(T,)`` heading of the gyro attitude, rad (only its changes are used).
+        mag_heading: ``(T,)`` tilt-compensated magnetic heading, rad (declination included).
+        trusted: ``(T,)`` samples whose field may update the heading (``~Disturbance.disturbed``).
+        fs: sampling rate, Hz.
+        initial_heading, initial_std_rad: the heading at the first sample and its σ, rad.
+        params: noise levels and bounds.
+        mask: ``(T,)`` samples to process (default all); outside it the state is held.
+
+    Returns:
+        A `HeadingTrack`.
+    """
+    dtype = gyro_heading.dtype
+    params = HeadingFilterParams() if params is None else params
+    mask = jnp.ones(gyro_heading.shape, bool) if mask is None else mask
+    dt = 1.0 / jnp.asarray(fs, dtype)
+    p = jax.tree_util.tree_map(lambda v: jnp.asarray(v, dtype), params)
+    q_heading = p.gyro_noise_rad_sqrt_s**2 * dt
+    q_bias = p.bias_walk_rad_s_sqrt_s**2 * dt
+    r = p.mag_heading_std_rad**2 * p.mag_correlation_s / dt
+    max_correction = p.max_correction_rad_s * dt
+    turn = geometry.angle_diff(gyro_heading, jnp.concatenate([gyro_heading[:1], gyro_heading[:-1]]))
+
+    def step(carry, inputs):
+        heading, bias, p00, p01, p11 = carry
+        d_gyro, psi_m, ok, valid = inputs
+        # predict with F = [[1, −dt], [0, 1]]
+        prior = geometry.wrap_angle(heading + d_gyro - bias * dt)
+        q00 = p00 - 2 * dt * p01 + dt * dt * p11 + q_heading
+        q01 = p01 - dt * p11
+        q11 = p11 + q_bias
+        innovation = geometry.angle_diff(psi_m, prior)
+        s = q00 + r
+        nis = innovation * innovation / s
+        use = ok & valid & (nis < p.innovation_gate)
+        k0, k1 = q00 / s, q01 / s
+        wanted = k0 * innovation
+        applied = jnp.clip(wanted, -max_correction, max_correction)
+        scale = jnp.where(jnp.abs(wanted) > 0, applied / jnp.where(wanted == 0, 1.0, wanted), 1.0)
+        k0, k1 = jnp.where(use, scale * k0, 0.0), jnp.where(use, scale * k1, 0.0)
+        # Joseph form with H = [1, 0]: valid for the capped gain too.
+        n00 = (1 - k0) ** 2 * q00 + k0 * k0 * r
+        n01 = (1 - k0) * (q01 - k1 * q00) + k0 * k1 * r
+        n11 = q11 - 2 * k1 * q01 + k1 * k1 * q00 + k1 * k1 * r
+        new_heading = geometry.wrap_angle(prior + k0 * innovation)
+        new_bias = bias + k1 * innovation
+        new = (new_heading, new_bias, n00, n01, n11)
+        held = (heading, bias, p00, p01, p11)
+        carry = jax.tree_util.tree_map(lambda a, b: jnp.where(valid, a, b), new, held)
+        outputs = (carry[0], carry[1], jnp.sqrt(carry[2]), use, ok & valid & ~use, k0 * innovation)
+        return carry, outputs
+
+    initial = (
+        jnp.asarray(initial_heading, dtype),
+        jnp.zeros((), dtype),
+        jnp.asarray(initial_std_rad, dtype) ** 2,
+        jnp.zeros((), dtype),
+        p.initial_bias_std_rad_s**2,
+    )
+    _, (heading, bias, std, used, rejected, correction) = jax.lax.scan(
+        step, initial, (turn, mag_heading, trusted, mask)
+    )
+    return HeadingTrack(
+        heading_rad=heading,
+        bias_rad_s=bias,
+        heading_std_rad=std,
+        used=used,
+        innovation_rejected=rejected,
+        correction_rad=correction,
+    )
+
+
+class RobustHeading(eqx.Module):
+    """Output of `robust_heading`.
+
+    Attributes:
+        attitude: ``(T, 4)`` body-to-nav attitude: the gyro's roll and pitch, the filter's heading.
+        heading_rad: ``(T,)`` the filter's heading (of the body's forward, +y, axis).
+        mag_heading_rad: ``(T,)`` the tilt-compensated magnetic heading of the corrected field.
+        gyro_heading_rad: ``(T,)`` the gyro attitude's own heading.
+        field_uT: ``(T, 3)`` the corrected field (ellipsoid, then residual bias if tracked).
+        disturbance: the per-sample decisions and reasons.
+        track: the filter's `HeadingTrack`.
+    """
+
+    attitude: Float[Array, "T 4"]
+    heading_rad: Float[Array, " T"]
+    mag_heading_rad: Float[Array, " T"]
+    gyro_heading_rad: Float[Array, " T"]
+    field_uT: Float[Array, "T 3"]
+    disturbance: Disturbance
+    track: HeadingTrack
+
+
+def _masked_median(x: Array, mask: Array) -> Array:
+    return jnp.nanmedian(jnp.where(mask, x, jnp.nan))
+
+
+def robust_heading(
+    recording: Recording,
+    fit: EllipsoidFit | None = None,
+    *,
+    mask: Bool[ArrayLike, " T"] | None = None,
+    tests: DisturbanceTests | None = None,
+    params: HeadingFilterParams | None = None,
+    residual_bias: bool = True,
+    bias_process_std_uT: Float[ArrayLike, ""] = 0.04,
+    bias_measurement_std_uT: Float[ArrayLike, ""] = 0.7,
+    nis_gate_probability: float = 0.999,
+    reference_field_uT: Float[ArrayLike, ""] | None = None,
+    reference_dip_rad: Float[ArrayLike, ""] | None = None,
+    declination_rad: Float[ArrayLike, ""] = 0.0,
+    tilt_gain: Float[ArrayLike, ""] = 0.05,
+    gyro_bias: Literal["still", "none"] = "none",
+    alignment_s: float = 0.5,
+) -> RobustHeading:
+    """Disturbance-aware heading of a recording (module docstring), sample by sample.
+
+    Args:
+        recording: the session; processed over ``mask`` (default: its walk, or every valid sample when
+            it has no walk phase).
+        fit: the magnetometer calibration (`pdrjax.magnetics.fit_ellipsoid`, e.g. of a separate
+            calibration recording); None uses the raw readings.
+        tests, params: the detector's thresholds and the filter's noise levels (defaults: their classes').
+        residual_bias: track the residual bias with the UKF (`pdrjax.magnetics.track_residual_bias`),
+            learning only from samples that pass the magnitude test; its innovation gate
+            (``nis_gate_probability``) is the detector's NIS test.
+        reference_field_uT, reference_dip_rad: the undisturbed field; default: the fit's field strength
+            (else the median strength) and the median inclination of the corrected field over the samples
+            whose strength passes the magnitude test (the undisturbed majority's; it looks at the whole
+            walk, so give a reference, e.g. from a geomagnetic model, for a strictly causal run).
+        declination_rad: added to magnetic headings.
+        tilt_gain: gravity-aided tilt correction of the gyro attitude (`gyro_attitude`).
+        gyro_bias: ``"still"`` subtracts the mean rate of the still samples before the start, ``"none"``
+            trusts the gyro as delivered (phones).
+        alignment_s: the initial tilt is the mean specific force over the still samples before the start
+            or, without any, over the first ``alignment_s`` seconds.
+    """
+    tests = DisturbanceTests() if tests is None else tests
+    fs = float(np.asarray(recording.fs))
+    valid = np.asarray(recording.valid, bool)
+    if mask is None:
+        walk = np.asarray(recording.walk, bool) & valid
+        mask = walk if walk.any() else valid
+    mask = np.asarray(mask, bool) & valid
+    if not mask.any():
+        raise ValueError("robust_heading: no sample to process (mask and recording.valid are all False)")
+    if gyro_bias not in ("still", "none"):
+        raise ValueError(f"robust_heading: gyro_bias must be 'still' or 'none', got {gyro_bias!r}")
+    start = int(np.argmax(mask))
+    index = np.arange(mask.shape[0])
+    still = np.asarray(recording.still, bool) & valid & (index < start)
+    aligning = (
+        still if still.sum() >= 2 else (index >= start) & (index < start + max(2, round(alignment_s * fs)))
+    )
+    aligning = jnp.asarray(aligning)
+    mask = jnp.asarray(mask)
+
+    field = recording.mag if fit is None else jnp.where(fit.ok, fit.correct(recording.mag), recording.mag)
+    weights = aligning.astype(field.dtype)[:, None] / jnp.sum(aligning)
+    roll0, pitch0 = tilt_from_gravity(jnp.sum(recording.acc * weights, axis=0))
+    heading0 = magnetic_heading(jnp.sum(field * weights, axis=0), roll0, pitch0, declination_rad)
+    rate_bias = (
+        jnp.sum(recording.gyr * weights, axis=0)
+        if gyro_bias == "still" and still.sum() >= 2
+        else jnp.zeros(3)
+    )
+    attitude = gyro_attitude(
+        geometry.quat_from_euler(roll0, pitch0, heading0),
+        recording.gyr,
+        1.0 / fs,
+        rate_bias,
+        start_index=start,
+        acc=recording.acc,
+        tilt_gain=tilt_gain,
+    )
+
+    strength = jnp.linalg.norm(field, axis=-1)
+    if reference_field_uT is None:
+        reference_field_uT = fit.field if fit is not None else _masked_median(strength, mask)
+    nis_rejected = None
+    if residual_bias:
+        # Learn the bias only where the strength is plausible (the dip needs the corrected field first).
+        plausible = mask & (jnp.abs(strength - reference_field_uT) <= tests.magnitude_tol_uT)
+        bias_track = track_residual_bias(
+            field,
+            reference_field=reference_field_uT,
+            process_std_uT=bias_process_std_uT,
+            measurement_std_uT=bias_measurement_std_uT,
+            mask=plausible,
+            gate_probability=nis_gate_probability,
+        )
+        field, nis_rejected = bias_track.corrected_uT, bias_track.gated
+        strength = jnp.linalg.norm(field, axis=-1)
+    if reference_dip_rad is None:
+        up = geometry.quat_rotate(geometry.quat_conjugate(attitude), jnp.array([0.0, 0.0, 1.0], field.dtype))
+        plausible = mask & (jnp.abs(strength - reference_field_uT) <= tests.magnitude_tol_uT)
+        reference_dip_rad = _masked_median(inclination(field, up), plausible)
+    disturbance = detect_disturbance(
+        field,
+        attitude,
+        fs,
+        reference_field_uT=reference_field_uT,
+        reference_dip_rad=reference_dip_rad,
+        nis_rejected=nis_rejected,
+        mask=mask,
+        tests=tests,
+    )
+    roll, pitch, _ = geometry.quat_to_euler(attitude)
+    mag_heading = magnetic_heading(field, roll, pitch, declination_rad)
+    gyro_heading = geometry.heading_from_quat(attitude)
+    track = heading_filter(
+        gyro_heading,
+        mag_heading,
+        ~disturbance.disturbed,
+        fs,
+        initial_heading=heading0,
+        params=params,
+        mask=mask,
+    )
+    # Replace the heading: a rotation about the vertical by the filter's correction of the gyro heading.
+    correction = geometry.angle_diff(track.heading_rad, gyro_heading)
+    zeros = jnp.zeros_like(correction)
+    corrected = geometry.quat_multiply(geometry.quat_from_euler(zeros, zeros, correction), attitude)
+    return RobustHeading(
+        attitude=corrected,
+        heading_rad=track.heading_rad,
+        mag_heading_rad=mag_heading,
+        gyro_heading_rad=gyro_heading,
+        field_uT=field,
+        disturbance=disturbance,
+        track=track,
+    )
