@@ -22,7 +22,10 @@ The reference estimators (`REFERENCE_ESTIMATORS`):
 
 Fusion runs on the walk's uniform 199 Hz `Recording` (gyroscope minus Android's drift estimate, i.e. the
 benchmark's gyroscope-calibrated stream, in °/s; accelerometer in g; magnetometer in µT, linearly
-interpolated onto the clock), with ``set_sample_period(1/199)`` before each update. Alignment, scored
+interpolated onto the clock), with ``set_sample_period(1/199)`` before each update. On the two
+development walks this moves the RMSE by at most 0.15° from Fusion fed the raw files' streams (198.6 Hz
+gyroscope-calibrated.txt, accelerometer interpolated onto it, magnetometer sample-and-hold); pdrjax's
+ellipsoid and sphere fits against purely algebraic ones move it by ≤ 0.02°. Alignment, scored
 frames and errors: `pdrjax.study.mocap_heading`. Columns (degrees): ``offset`` the constant removed
 (clockwise heading, so the opposite sign of a counter-clockwise yaw offset), ``rmse``/``max`` after it,
 ``rmse_start``/``max_start`` with the offset of the first scored second only, ``rmse_1s``/``max_1s`` the
