@@ -6,7 +6,9 @@ Kalman filter carries the heading ψ and the bias b of the gyro's heading rate:
 - predict: ``ψ⁻ = ψ + Δψ_g − b Δt`` (``Δψ_g`` the gyro attitude's heading change over the sample),
   ``b⁻ = b``, with random walks of ``gyro_noise_rad_sqrt_s`` on ψ and ``bias_walk_rad_s_sqrt_s`` on b;
 - update, only where `pdrjax.pdr.disturbance.detect_disturbance` trusts the field and the innovation
-  ``ν = wrap(ψ_m − ψ⁻)`` passes its own χ² gate: the magnetic heading ψ_m with variance
+  ``ν = wrap(ψ_m − ψ⁻)`` passes its own χ² gate (``ν² / (P_ψ + σ_m²)`` below ``innovation_gate``: a
+  disagreement the heading's uncertainty and one magnetic heading's error can explain): the magnetic
+  heading ψ_m with variance
   ``σ_m² · τ_c · fs`` per sample (σ_m the magnetic heading's error, τ_c its correlation time: the errors of
   an indoor field are not white, so 100 samples a second carry the information of ~1/τ_c independent ones).
 
@@ -15,7 +17,11 @@ while the field was trusted keeps correcting it, and the variance grows. On reco
 again, but the correction of ψ per sample is capped at ``max_correction_rad_s / fs``: **no jump on
 recovery exceeds that bound** (default 3°/s, i.e. 0.03° per sample at 100 Hz), the heading slews towards
 the magnetometer instead. A capped update uses the reduced gain in the covariance update (Joseph form),
-so the variance stays that of the estimate actually made.
+so the variance stays that of the estimate actually made, and does not update the bias (the innovation
+is then mostly the correction not yet applied). A trusted field that the innovation gate has
+rejected for ``reacquire_s`` in a row is taken as evidence that the heading, not the field, is wrong
+(after a long disturbance, or a gyro error the model does not expect): its disagreement becomes
+heading variance, not bias, and the heading slews over at the capped rate.
 
 `robust_heading` puts this together from a `Recording`: calibration (ellipsoid, then optionally the
 residual-bias UKF held while disturbed), gyro attitude, detection, the filter, and the attitude with its
@@ -63,8 +69,9 @@ class HeadingFilterParams(eqx.Module):
     bias_walk_rad_s_sqrt_s: Float[ArrayLike, ""] = float(np.deg2rad(0.002))
     initial_bias_std_rad_s: Float[ArrayLike, ""] = float(np.deg2rad(0.2))
     mag_heading_std_rad: Float[ArrayLike, ""] = float(np.deg2rad(5.0))
-    mag_correlation_s: Float[ArrayLike, ""] = 1.0
+    mag_correlation_s: Float[ArrayLike, ""] = 5.0
     innovation_gate: Float[ArrayLike, ""] = 9.0  # χ²(1) at 0.9973, a 3σ innovation
+    reacquire_s: Float[ArrayLike, ""] = 2.0
     max_correction_rad_s: Float[ArrayLike, ""] = float(np.deg2rad(3.0))
 
 
@@ -124,10 +131,11 @@ def heading_filter(
     q_bias = p.bias_walk_rad_s_sqrt_s**2 * dt
     r = p.mag_heading_std_rad**2 * p.mag_correlation_s / dt
     max_correction = p.max_correction_rad_s * dt
+    reacquire = p.reacquire_s / dt
     turn = geometry.angle_diff(gyro_heading, jnp.concatenate([gyro_heading[:1], gyro_heading[:-1]]))
 
     def step(carry, inputs):
-        heading, bias, p00, p01, p11 = carry
+        heading, bias, p00, p01, p11, run = carry
         d_gyro, psi_m, ok, valid = inputs
         # predict with F = [[1, −dt], [0, 1]]
         prior = geometry.wrap_angle(heading + d_gyro - bias * dt)
@@ -135,25 +143,36 @@ def heading_filter(
         q01 = p01 - dt * p11
         q11 = p11 + q_bias
         innovation = geometry.angle_diff(psi_m, prior)
+        # Re-acquisition: a trusted field that has disagreed for `reacquire_s` in a row means the heading
+        # is wrong, not the field. The disagreement then becomes heading variance (not bias: the bias
+        # cannot be told from a one-off gyro error), and the capped update slews the heading over.
+        reacquiring = ok & valid & (run >= reacquire)
+        q00 = jnp.where(reacquiring, jnp.maximum(q00, innovation * innovation), q00)
+        q01 = jnp.where(reacquiring, 0.0, q01)
         s = q00 + r
-        nis = innovation * innovation / s
-        use = ok & valid & (nis < p.innovation_gate)
+        # Gate on one sample's worth of error (σ_m², not the correlation-inflated r): a disagreement
+        # that the heading's uncertainty and the magnetic heading's own error cannot explain.
+        nis = innovation * innovation / (q00 + p.mag_heading_std_rad**2)
+        use = ok & valid & ((nis < p.innovation_gate) | reacquiring)
         k0, k1 = q00 / s, q01 / s
         wanted = k0 * innovation
         applied = jnp.clip(wanted, -max_correction, max_correction)
         scale = jnp.where(jnp.abs(wanted) > 0, applied / jnp.where(wanted == 0, 1.0, wanted), 1.0)
-        k0, k1 = jnp.where(use, scale * k0, 0.0), jnp.where(use, scale * k1, 0.0)
+        # While slewing (correction capped) the innovation is mostly the correction not yet applied: it
+        # says nothing about the bias, so the bias learns only from uncapped updates.
+        k0, k1 = jnp.where(use, scale * k0, 0.0), jnp.where(use & (scale == 1.0), k1, 0.0)
         # Joseph form with H = [1, 0]: valid for the capped gain too.
         n00 = (1 - k0) ** 2 * q00 + k0 * k0 * r
         n01 = (1 - k0) * (q01 - k1 * q00) + k0 * k1 * r
         n11 = q11 - 2 * k1 * q01 + k1 * k1 * q00 + k1 * k1 * r
-        new_heading = geometry.wrap_angle(prior + k0 * innovation)
-        new_bias = bias + k1 * innovation
-        new = (new_heading, new_bias, n00, n01, n11)
+        rejected = ok & valid & ~use
+        # The run counts trusted samples the gate rejected; an accepted one within the gate ends it.
+        run = jnp.where(rejected, run + 1.0, jnp.where(use & (nis < p.innovation_gate), 0.0, run))
+        new = (geometry.wrap_angle(prior + k0 * innovation), bias + k1 * innovation, n00, n01, n11)
         held = (heading, bias, p00, p01, p11)
-        carry = jax.tree_util.tree_map(lambda a, b: jnp.where(valid, a, b), new, held)
-        outputs = (carry[0], carry[1], jnp.sqrt(carry[2]), use, ok & valid & ~use, k0 * innovation)
-        return carry, outputs
+        state = jax.tree_util.tree_map(lambda a, b: jnp.where(valid, a, b), new, held)
+        outputs = (state[0], state[1], jnp.sqrt(state[2]), use, rejected, k0 * innovation)
+        return (*state, run), outputs
 
     initial = (
         jnp.asarray(initial_heading, dtype),
@@ -161,6 +180,7 @@ def heading_filter(
         jnp.asarray(initial_std_rad, dtype) ** 2,
         jnp.zeros((), dtype),
         p.initial_bias_std_rad_s**2,
+        jnp.zeros((), dtype),  # samples in the current run of gate rejections
     )
     _, (heading, bias, std, used, rejected, correction) = jax.lax.scan(
         step, initial, (turn, mag_heading, trusted, mask)
@@ -262,13 +282,13 @@ def robust_heading(
     mask = jnp.asarray(mask)
 
     field = recording.mag if fit is None else jnp.where(fit.ok, fit.correct(recording.mag), recording.mag)
-    weights = aligning.astype(field.dtype)[:, None] / jnp.sum(aligning)
+    weights = aligning.astype(field.dtype)[:, None] / jnp.sum(aligning).astype(field.dtype)
     roll0, pitch0 = tilt_from_gravity(jnp.sum(recording.acc * weights, axis=0))
     heading0 = magnetic_heading(jnp.sum(field * weights, axis=0), roll0, pitch0, declination_rad)
     rate_bias = (
         jnp.sum(recording.gyr * weights, axis=0)
         if gyro_bias == "still" and still.sum() >= 2
-        else jnp.zeros(3)
+        else jnp.zeros(3, recording.gyr.dtype)
     )
     attitude = gyro_attitude(
         geometry.quat_from_euler(roll0, pitch0, heading0),

@@ -1,0 +1,268 @@
+"""Magnetic disturbance detection and the disturbance-aware heading filter (pdrjax.pdr.disturbance,
+pdrjax.pdr.robust_heading), on synthetic signals with known disturbed spans and on a short simulated
+walk past a strong dipole."""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from pdrjax import geometry
+from pdrjax.pdr import (
+    REASONS,
+    DisturbanceTests,
+    HeadingFilterParams,
+    detect_disturbance,
+    fit_calibration,
+    heading_filter,
+    robust_heading,
+)
+from pdrjax.pdr.disturbance import inclination
+
+FS = 50.0
+DIP = np.deg2rad(60.0)
+STRENGTH = 48.0
+
+
+def _turning_body(num: int = 1000, rate_rad_s: float = 0.3):
+    """A body turning at a constant rate, pitched 20° (a phone held for texting), and the Earth's field
+    it measures; returns (heading (T,), attitude (T, 4), field_nav (T, 3))."""
+    t = np.arange(num) / FS
+    heading = geometry.wrap_angle(jnp.asarray(rate_rad_s * t))
+    attitude = geometry.quat_from_euler(jnp.zeros(num), jnp.full(num, 0.35), heading)
+    north = jnp.array([0.0, STRENGTH * np.cos(DIP), -STRENGTH * np.sin(DIP)])
+    return heading, attitude, jnp.broadcast_to(north, (num, 3))
+
+
+def _to_body(attitude, field_nav):
+    return geometry.quat_rotate(geometry.quat_conjugate(attitude), field_nav)
+
+
+def _detect(field_nav, attitude, **kwargs):
+    return detect_disturbance(
+        _to_body(attitude, field_nav),
+        attitude,
+        FS,
+        reference_field_uT=STRENGTH,
+        reference_dip_rad=DIP,
+        **kwargs,
+    )
+
+
+SPAN = slice(400, 500)
+
+
+def _has(result, reason):
+    return (np.asarray(result.reasons) & REASONS[reason]) != 0
+
+
+def test_clean_field_is_trusted_everywhere():
+    _, attitude, field = _turning_body()
+    result = _detect(field, attitude)
+    assert not np.asarray(result.disturbed).any()
+    assert result.counts() == {name: 0 for name in REASONS} | {"disturbed": 0, "tested": 1000}
+    assert np.allclose(np.asarray(result.dip_error_rad), 0.0, atol=1e-9)
+    assert result.explain(10) == []
+
+
+def test_magnitude_test_flags_a_stronger_field_in_its_span_only():
+    _, attitude, field = _turning_body()
+    # +12 µT along the Earth field's own direction: stronger, same direction (dip and heading unchanged).
+    field = field.at[SPAN].multiply(1.25)
+    result = _detect(field, attitude)
+    magnitude = _has(result, "magnitude")
+    assert magnitude[SPAN].all() and magnitude.sum() == 100
+    assert not _has(result, "dip").any() and not _has(result, "heading_rate").any()
+    assert result.explain(450) == ["magnitude"]
+
+
+def test_dip_test_flags_a_tilted_field_of_unchanged_strength():
+    _, attitude, field = _turning_body()
+    tilted_dip = DIP - np.deg2rad(12.0)
+    tilted = jnp.array([0.0, STRENGTH * np.cos(tilted_dip), -STRENGTH * np.sin(tilted_dip)])
+    field = field.at[SPAN].set(tilted)
+    result = _detect(field, attitude, tests=DisturbanceTests(heading_rate_tol_rad=10.0))
+    dip = _has(result, "dip")
+    assert dip[SPAN].all() and dip.sum() == 100
+    assert not _has(result, "magnitude").any()
+    assert np.allclose(np.asarray(result.dip_error_rad)[SPAN], -np.deg2rad(12.0), atol=1e-9)
+
+
+def test_heading_rate_test_flags_a_field_turning_against_the_gyro():
+    _, attitude, field = _turning_body()
+    # The horizontal field turns by 30° over 0.4 s and back: strength and dip are unchanged.
+    angle = np.zeros(1000)
+    angle[400:420] = np.linspace(0.0, np.deg2rad(30.0), 20)
+    angle[420:480] = np.deg2rad(30.0)
+    angle[480:500] = np.linspace(np.deg2rad(30.0), 0.0, 20)
+    turn = geometry.quat_from_euler(jnp.zeros(1000), jnp.zeros(1000), jnp.asarray(angle))
+    field = geometry.quat_rotate(turn, field)
+    result = _detect(field, attitude)
+    rate = _has(result, "heading_rate")
+    assert rate[405:420].all() and rate[485:500].all()
+    assert not rate[:400].any() and not rate[560:].any()  # clean again once the window has passed
+    assert not _has(result, "magnitude").any() and not _has(result, "dip").any()
+
+
+def test_nis_flags_pass_through_and_hold_keeps_the_decision_for_hold_s():
+    _, attitude, field = _turning_body()
+    rejected = jnp.zeros(1000, bool).at[SPAN].set(True)
+    result = _detect(field, attitude, nis_rejected=rejected, tests=DisturbanceTests(hold_s=0.5))
+    disturbed, hold = np.asarray(result.disturbed), _has(result, "hold")
+    assert _has(result, "nis")[SPAN].all()
+    assert hold[500:525].all() and not hold[:500].any()  # 0.5 s at 50 Hz after the last failure
+    assert disturbed[400:525].all() and not disturbed[525:].any() and not disturbed[:400].any()
+    assert result.explain(510) == ["hold"] and result.explain(450) == ["nis"]
+    counts = result.counts()
+    assert counts["nis"] == 100 and counts["hold"] == 25 and counts["disturbed"] == 125
+
+
+def test_mask_limits_testing_and_counts():
+    _, attitude, field = _turning_body()
+    field = field.at[SPAN].multiply(1.25)
+    mask = jnp.arange(1000) < 450
+    result = _detect(field, attitude, mask=mask)
+    assert not np.asarray(result.disturbed)[450:].any()
+    assert result.counts()["tested"] == 450 and result.counts()["magnitude"] == 50
+
+
+def test_inclination_sign_and_bad_shapes():
+    up = jnp.array([0.0, 0.0, 1.0])
+    assert float(inclination(jnp.array([0.0, 1.0, -1.0]), up)) == pytest.approx(np.pi / 4)
+    with pytest.raises(ValueError, match="attitude"):
+        detect_disturbance(
+            jnp.zeros((10, 3)), jnp.zeros((9, 4)), FS, reference_field_uT=1.0, reference_dip_rad=0.0
+        )
+
+
+def _filter_inputs(num: int = 3000, bias_deg_s: float = 0.3):
+    t = np.arange(num) / FS
+    truth = geometry.wrap_angle(jnp.asarray(0.5 * np.sin(0.2 * t)))
+    gyro = geometry.wrap_angle(truth + np.deg2rad(bias_deg_s) * t)  # a gyro whose heading drifts
+    noise = np.deg2rad(2.0) * jax.random.normal(jax.random.PRNGKey(0), (num,))
+    return truth, gyro, geometry.wrap_angle(truth + noise)
+
+
+def test_heading_filter_learns_the_gyro_bias_while_trusted_and_holds_it_while_disturbed():
+    truth, gyro, mag = _filter_inputs(num=6000)
+    index = jnp.arange(6000)
+    disturbed = (index >= 4000) & (index < 5000)
+    mag = jnp.where(disturbed, geometry.wrap_angle(mag + 0.7), mag)  # 40° off while disturbed
+    # The synthetic magnetic heading's error is white: tell the filter (default 5 s is for indoor fields).
+    params = HeadingFilterParams(mag_correlation_s=1.0)
+    track = heading_filter(gyro, mag, ~disturbed, FS, initial_heading=truth[0], params=params)
+    error = np.degrees(np.abs(np.asarray(geometry.angle_diff(track.heading_rad, truth))))
+    assert error[2000:4000].max() < 2.0
+    # After 80 s of trusted field the bias (0.3°/s) is known to ~0.03°/s (σ of a 5°, 1-s-correlated
+    # heading over 80 s), so 20 s on the gyro alone drift by ~1° instead of 6°.
+    assert np.degrees(float(track.bias_rad_s[3999])) == pytest.approx(0.3, abs=0.08)
+    assert error[4000:5000].max() < 3.0
+    assert not np.asarray(track.used)[4000:5000].any()
+    std = np.asarray(track.heading_std_rad)
+    assert std[4999] > std[3999]  # the variance grows while only predicting
+
+
+def test_heading_filter_recovers_without_a_jump_beyond_the_bound():
+    truth, gyro, mag = _filter_inputs(num=6000, bias_deg_s=0.0)
+    # The gyro heading jumps by 20° during the disturbed span (e.g. a turn the gyro mis-scaled).
+    index = jnp.arange(6000)
+    gyro = jnp.where(index >= 1000, geometry.wrap_angle(gyro + np.deg2rad(20.0)), gyro)
+    trusted = (index < 900) | (index >= 1500)
+    params = HeadingFilterParams(max_correction_rad_s=np.deg2rad(3.0), reacquire_s=2.0, mag_correlation_s=1.0)
+    track = heading_filter(gyro, mag, trusted, FS, initial_heading=truth[0], params=params)
+    bound = np.deg2rad(3.0) / FS
+    correction = np.abs(np.asarray(track.correction_rad))
+    assert correction.max() <= bound * (1 + 1e-9)
+    # The heading change per sample is the gyro's (bias-corrected) plus at most the bound: no jump.
+    excess = np.asarray(geometry.angle_diff(jnp.diff(track.heading_rad), jnp.diff(gyro)))
+    bias_term = np.asarray(track.bias_rad_s)[1:] / FS
+    assert np.max(np.abs(excess + bias_term)) <= bound * (1 + 1e-6)
+    # The gate first rejects most of the 20° disagreement (~3.5σ), then the field's word is taken.
+    rejected = np.asarray(track.innovation_rejected)
+    assert rejected[1500:1600].mean() > 0.5 and not rejected[1700:].any()
+    # It slews back at ≤ 3°/s (≥ 6.7 s for 20°, ±2° of noise) and settles.
+    error = np.degrees(np.abs(np.asarray(geometry.angle_diff(track.heading_rad, truth))))
+    assert error[1600 + 150] > 20.0 - 3.0 * 3.0 - 2.0
+    assert error[-500:].max() < 2.0
+
+
+@pytest.fixture(scope="module")
+def disturbed_walk():
+    from pdrjax.sim import Scenario, simulate
+    from pdrjax.sim.environment import earth_field
+    from pdrjax.sim.routes import rectangle
+    from pdrjax.sim.sensors import MPU9250
+
+    # A phone's gyro: the driver has removed most of the bias, ~0.15°/s remains (as on the Tyrex walk
+    # with disturbances), and the pipeline trusts it as delivered (gyro_bias="none").
+    sensors = eqx.tree_at(lambda s: s.gyro_bias_std, MPU9250, float(np.deg2rad(0.15)))
+    scenario = Scenario(
+        route=rectangle(20.0, 10.0),
+        sensors=sensors,
+        fs=FS,
+        calibration_s=20.0,
+        still_s=5.0,
+        walk_s=150.0,
+        max_steps=320,
+        source_m=jnp.array([[10.0, -1.5, 0.5], [21.5, 5.0, 0.5]]),
+        moment_Am2=jnp.array([[0.0, 3000.0, 0.0], [-3000.0, 0.0, 0.0]]),
+    )
+    recording, truth = simulate(scenario, key=jax.random.PRNGKey(3))
+    earth = earth_field(
+        scenario.field_intensity_uT, scenario.field_inclination_rad, scenario.field_declination_rad
+    )
+    nav = np.asarray(truth.field_nav_uT)
+    turned = np.abs(
+        np.asarray(geometry.angle_diff(np.arctan2(nav[:, 0], nav[:, 1]), np.arctan2(earth[0], earth[1])))
+    )
+    out = robust_heading(
+        recording,
+        fit_calibration(recording),
+        gyro_bias="none",
+        declination_rad=scenario.field_declination_rad,
+    )
+    return recording, truth, out, np.degrees(turned)
+
+
+def _rmse_deg(heading, truth, mask):
+    error = np.asarray(geometry.angle_diff(heading, truth.heading_rad))[mask]
+    return float(np.degrees(np.sqrt(np.mean(error**2))))
+
+
+def test_simulated_dipoles_are_detected_and_the_robust_heading_beats_both_sources(disturbed_walk):
+    recording, truth, out, turned_deg = disturbed_walk
+    walk = np.asarray(recording.walk)
+    disturbed = np.asarray(out.disturbance.disturbed)
+    truly = walk & (turned_deg > 5.0)
+    assert truly.sum() > 100  # the dipoles turn the field by > 5° on part of the walk
+    assert disturbed[truly].mean() > 0.9  # recall
+    robust = _rmse_deg(out.heading_rad, truth, walk)
+    magnetic = _rmse_deg(out.mag_heading_rad, truth, walk)
+    gyro = _rmse_deg(out.gyro_heading_rad, truth, walk)
+    assert robust < magnetic and robust < gyro
+    counts = out.disturbance.counts()
+    assert counts["tested"] == walk.sum() and counts["disturbed"] == disturbed[walk].sum()
+
+
+def test_robust_heading_attitude_keeps_tilt_and_takes_the_filter_heading(disturbed_walk):
+    recording, truth, out, _ = disturbed_walk
+    walk = np.asarray(recording.walk)
+    heading = np.asarray(geometry.heading_from_quat(out.attitude))
+    np.testing.assert_allclose(
+        np.asarray(geometry.angle_diff(heading, out.heading_rad))[walk], 0.0, atol=1e-9
+    )
+    # The tilt is the gravity-aided gyro's: the up direction in the body frame matches the truth's.
+    up = jnp.array([0.0, 0.0, 1.0])
+    estimated = geometry.quat_rotate(geometry.quat_conjugate(out.attitude), up)
+    true = geometry.quat_rotate(geometry.quat_conjugate(truth.attitude), up)
+    tilt_error = np.degrees(np.arccos(np.clip(np.sum(np.asarray(estimated * true), axis=-1), -1.0, 1.0)))
+    assert np.percentile(tilt_error[walk], 95) < 3.0
+
+
+def test_robust_heading_rejects_bad_options(disturbed_walk):
+    recording, _, _, _ = disturbed_walk
+    with pytest.raises(ValueError, match="gyro_bias"):
+        robust_heading(recording, gyro_bias="mean")
+    with pytest.raises(ValueError, match="no sample"):
+        robust_heading(recording, mask=np.zeros(recording.t.shape[0], bool))
