@@ -31,6 +31,12 @@ frames and errors: `pdrjax.study.mocap_heading`. Columns (degrees): ``offset`` t
 ``rmse_start``/``max_start`` with the offset of the first scored second only, ``rmse_1s``/``max_1s`` the
 error of 1-s heading increments.
 
+pdrjax's own rows (`PDRJAX_ESTIMATORS`, on the same samples): ``pdrjax_robust`` =
+`pdrjax.pdr.robust_heading` with its defaults (disturbance detection, residual-bias UKF held while
+disturbed, heading filter with the gyro's heading-rate bias), the same ellipsoid, Android's calibrated
+gyroscope; ``pdrjax_no_detection`` = the same heading filter updated by every sample (no detector, no
+gate, no residual-bias filter), i.e. what the detection buys.
+
 More estimators can be scored beside the references with `evaluate_walk`:
 ``evaluate_walk(walk, calibs, {**REFERENCE_ESTIMATORS, "mine": fn})``, where
 ``fn(recording, reference, context) -> (t (N,), quat (N, 4))`` returns body-to-world quaternions (scalar
@@ -51,12 +57,14 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+import equinox as eqx
 import jax
 import numpy as np
 import pandas as pd
 
 from pdrjax.io import TyrexReference, load_tyrex, load_tyrex_magnetometer
 from pdrjax.magnetics import EllipsoidFit, SphereFit, fit_ellipsoid, fit_sphere
+from pdrjax.pdr import DisturbanceTests, HeadingFilterParams, robust_heading
 from pdrjax.study.mocap_heading import (
     HeadingScore,
     MocapAlignment,
@@ -219,6 +227,38 @@ REFERENCE_ESTIMATORS: dict[str, Estimator] = {
 }
 
 
+def _phone_recording(recording: Recording, reference: TyrexReference) -> Recording:
+    """The walk with Android's calibrated gyroscope (the benchmark's gyroscope-calibrated stream)."""
+    gyr = jax.numpy.asarray(gyro_calibrated(recording, reference), recording.gyr.dtype)
+    return eqx.tree_at(lambda r: r.gyr, recording, gyr)
+
+
+def pdrjax_robust(recording: Recording, reference: TyrexReference, context: WalkContext, **options):
+    """pdrjax's disturbance-aware heading (`pdrjax.pdr.robust_heading`, defaults) on the whole walk, the
+    calibration folder's ellipsoid, Android's calibrated gyroscope trusted as delivered."""
+    out = robust_heading(
+        _phone_recording(recording, reference),
+        context.ellipsoid,
+        mask=np.asarray(recording.valid),
+        gyro_bias="none",
+        **options,
+    )
+    return np.asarray(recording.t), np.asarray(out.attitude)
+
+
+# The same filter fed every sample: no detector, no gate, no residual-bias filter (what detection buys).
+_NO_DETECTION = {
+    "tests": DisturbanceTests(magnitude_tol_uT=1e9, dip_tol_rad=1e9, heading_rate_tol_rad=1e9, hold_s=0.0),
+    "params": HeadingFilterParams(innovation_gate=1e12),
+    "residual_bias": False,
+}
+
+PDRJAX_ESTIMATORS: dict[str, Estimator] = {
+    "pdrjax_robust": pdrjax_robust,
+    "pdrjax_no_detection": functools.partial(pdrjax_robust, **_NO_DETECTION),
+}
+
+
 # ------------------------------------------------------------------------------------------ data
 
 
@@ -356,7 +396,8 @@ def main(argv: list[str] | None = None) -> None:
     calibs = find_calibrations([args.dir, *args.calib])
     evaluations = []
     for walk in find_walks(args.dir):
-        evaluations.append(evaluate_walk(walk, calibs, warmup_s=args.warmup, sync=args.sync))
+        estimators = {**REFERENCE_ESTIMATORS, **PDRJAX_ESTIMATORS}
+        evaluations.append(evaluate_walk(walk, calibs, estimators, warmup_s=args.warmup, sync=args.sync))
         print(f"  {walk.name}: done", file=sys.stderr)
     frame = pd.DataFrame([row for e in evaluations for row in e.rows])
     pooled = pd.DataFrame(pooled_table(evaluations))
