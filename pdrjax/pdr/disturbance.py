@@ -32,7 +32,6 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
 from pdrjax import geometry
-from pdrjax._platform import is_traced
 from pdrjax.pdr.heading import magnetic_heading
 
 __all__ = ["REASONS", "Disturbance", "DisturbanceTests", "detect_disturbance", "inclination"]
@@ -42,8 +41,8 @@ REASONS = {"magnitude": 1, "dip": 2, "nis": 4, "heading_rate": 8, "hold": 16}
 
 
 class DisturbanceTests(eqx.Module):
-    """Thresholds of `detect_disturbance`. Give them as arrays to sweep them without recompiling; the
-    window and hold durations are static (they set lengths in samples).
+    """Thresholds and durations of `detect_disturbance`; give them as arrays to sweep them (or vmap over
+    recordings of different rates) without recompiling.
 
     Defaults: 5 µT is ~10 % of the Earth's field, above the slow residual-bias drift of a calibrated
     phone or module (a few µT). 5° of heading change in 1 s is several times the noise of a consumer
@@ -55,8 +54,8 @@ class DisturbanceTests(eqx.Module):
     magnitude_tol_uT: Float[ArrayLike, ""] = 5.0
     dip_tol_rad: Float[ArrayLike, ""] = float(np.deg2rad(8.0))
     heading_rate_tol_rad: Float[ArrayLike, ""] = float(np.deg2rad(5.0))
-    window_s: float = eqx.field(default=1.0, static=True)
-    hold_s: float = eqx.field(default=1.0, static=True)
+    window_s: Float[ArrayLike, ""] = 1.0
+    hold_s: Float[ArrayLike, ""] = 1.0
 
 
 class Disturbance(eqx.Module):
@@ -103,9 +102,10 @@ def inclination(
     return jnp.arcsin(jnp.clip(sine, -1.0, 1.0))
 
 
-def _window_change(x: Array, lag: int) -> Array:
-    """Wrap-aware change of an angle series over the last ``lag`` samples (0 for the first ``lag``)."""
-    previous = jnp.concatenate([jnp.broadcast_to(x[:1], (lag,)), x[:-lag]])
+def _window_change(x: Array, lag: Array) -> Array:
+    """Wrap-aware change of an angle series over the last ``lag`` samples (since the first sample for
+    the first ``lag``); ``lag`` may be traced."""
+    previous = x[jnp.maximum(jnp.arange(x.shape[0], dtype=lag.dtype) - lag, 0)]
     return geometry.angle_diff(x, previous)
 
 
@@ -119,7 +119,6 @@ def detect_disturbance(
     nis_rejected: Bool[Array, " T"] | None = None,
     mask: Bool[Array, " T"] | None = None,
     tests: DisturbanceTests | None = None,
-    sample_rate_hz: float | None = None,
 ) -> Disturbance:
     """Test every sample of a calibrated field for a disturbance (see the module docstring).
 
@@ -127,15 +126,13 @@ def detect_disturbance(
         field_body_uT: ``(T, 3)`` calibrated field in the body frame, µT.
         attitude: ``(T, 4)`` body-to-nav attitude from the gyro (tilt aided by gravity); its roll and
             pitch level the field, its up direction gives the dip, its heading changes are the gyro's.
-        fs: sampling rate, Hz (traced).
+        fs: sampling rate, Hz (may be traced).
         reference_field_uT, reference_dip_rad: the undisturbed field's strength and inclination (e.g.
             from the still phase before the walk, or from a geomagnetic model).
         nis_rejected: ``(T,)`` samples rejected by the residual-bias filter's innovation gate
             (`pdrjax.magnetics.BiasTrack.gated`); None skips the NIS test.
         mask: ``(T,)`` samples to test (e.g. the walk); others are left undisturbed with no reason.
         tests: the thresholds (default `DisturbanceTests()`).
-        sample_rate_hz: the rate as a Python number (static), which sets the window and hold lengths in
-            samples; defaults to ``fs`` when that is concrete.
 
     Returns:
         A `Disturbance`.
@@ -146,27 +143,21 @@ def detect_disturbance(
             "detect_disturbance: field_body_uT must be (T, 3) and attitude (T, 4); got "
             f"{field_body_uT.shape} and {attitude.shape}"
         )
-    if sample_rate_hz is None:
-        if is_traced(fs):
-            raise ValueError(
-                "detect_disturbance: fs is traced here; pass sample_rate_hz (a Python float) too"
-            )
-        sample_rate_hz = float(np.asarray(fs))
     tests = DisturbanceTests() if tests is None else tests
     mask = jnp.ones(num, bool) if mask is None else jnp.asarray(mask, bool)
-    lag = max(1, round(tests.window_s * sample_rate_hz))
-    hold = max(0, round(tests.hold_s * sample_rate_hz))
     return _detect(
-        field_body_uT, attitude, reference_field_uT, reference_dip_rad, nis_rejected, mask, tests, lag, hold
+        field_body_uT, attitude, fs, reference_field_uT, reference_dip_rad, nis_rejected, mask, tests
     )
 
 
 @eqx.filter_jit
-def _detect(
-    field_body_uT, attitude, reference_field_uT, reference_dip_rad, nis_rejected, mask, tests, lag, hold
-):
+def _detect(field_body_uT, attitude, fs, reference_field_uT, reference_dip_rad, nis_rejected, mask, tests):
     num = field_body_uT.shape[0]
     dtype = field_body_uT.dtype
+    fs = jnp.asarray(fs, dtype)
+    index = jnp.arange(num)
+    lag = jnp.maximum(jnp.round(jnp.asarray(tests.window_s, dtype) * fs), 1).astype(index.dtype)
+    hold = jnp.maximum(jnp.round(jnp.asarray(tests.hold_s, dtype) * fs), 0).astype(index.dtype)
     magnitude_error = jnp.linalg.norm(field_body_uT, axis=-1) - jnp.asarray(reference_field_uT, dtype)
     up_body = geometry.quat_rotate(geometry.quat_conjugate(attitude), jnp.array([0.0, 0.0, 1.0], dtype))
     dip_error = inclination(field_body_uT, up_body) - jnp.asarray(reference_dip_rad, dtype)
@@ -186,7 +177,6 @@ def _detect(
     reasons = jnp.where(mask, reasons, 0)
     any_failed = reasons != 0
     # Hold: within `hold` samples after the last failure (causal, so an online user sees the same).
-    index = jnp.arange(num)
     last_failure = jax.lax.cummax(jnp.where(any_failed, index, -(hold + 1)))
     held = mask & ~any_failed & (index - last_failure <= hold)
     reasons = reasons | jnp.where(held, REASONS["hold"], 0)

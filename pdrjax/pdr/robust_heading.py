@@ -39,7 +39,7 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Bool, Float
 
 from pdrjax import geometry
-from pdrjax.magnetics import EllipsoidFit, track_residual_bias
+from pdrjax.magnetics import BiasTrack, EllipsoidFit, track_residual_bias
 from pdrjax.pdr.disturbance import Disturbance, DisturbanceTests, detect_disturbance, inclination
 from pdrjax.pdr.heading import gyro_attitude, magnetic_heading, tilt_from_gravity
 from pdrjax.types import Recording
@@ -221,6 +221,86 @@ def _masked_median(x: Array, mask: Array) -> Array:
     return jnp.nanmedian(jnp.where(mask, x, jnp.nan))
 
 
+def held_residual_bias(
+    field_uT: Float[Array, "T 3"],
+    *,
+    reference_field_uT: Float[ArrayLike, ""],
+    mask: Bool[Array, " T"],
+    magnitude_tol_uT: Float[ArrayLike, ""] | None = None,
+    process_std_uT: Float[ArrayLike, ""] = 0.04,
+    measurement_std_uT: Float[ArrayLike, ""] = 0.7,
+    gate_probability: float = 0.999,
+) -> BiasTrack:
+    """The residual-bias UKF (`pdrjax.magnetics.track_residual_bias`) held while the field is disturbed:
+    it learns only from samples of ``mask`` whose strength is within ``magnitude_tol_uT`` of the
+    reference (default: `DisturbanceTests`'), and its χ² gate (``gate_probability``) skips the rest;
+    ``BiasTrack.gated`` is the detector's NIS test."""
+    magnitude_tol_uT = DisturbanceTests().magnitude_tol_uT if magnitude_tol_uT is None else magnitude_tol_uT
+    strength = jnp.linalg.norm(field_uT, axis=-1)
+    plausible = mask & (jnp.abs(strength - reference_field_uT) <= magnitude_tol_uT)
+    return track_residual_bias(
+        field_uT,
+        reference_field=reference_field_uT,
+        process_std_uT=process_std_uT,
+        measurement_std_uT=measurement_std_uT,
+        mask=plausible,
+        gate_probability=gate_probability,
+    )
+
+
+def fuse_disturbance_aware(
+    field_uT: Float[Array, "T 3"],
+    attitude: Float[Array, "T 4"],
+    fs: Float[ArrayLike, ""],
+    *,
+    mask: Bool[Array, " T"],
+    initial_heading: Float[ArrayLike, ""],
+    reference_field_uT: Float[ArrayLike, ""],
+    reference_dip_rad: Float[ArrayLike, ""] | None = None,
+    nis_rejected: Bool[Array, " T"] | None = None,
+    declination_rad: Float[ArrayLike, ""] = 0.0,
+    tests: DisturbanceTests | None = None,
+    params: HeadingFilterParams | None = None,
+) -> tuple[Disturbance, HeadingTrack, Float[Array, " T"], Float[Array, " T"]]:
+    """Detection and heading filter on a corrected field and a gyro attitude (jit/vmap-able).
+
+    ``reference_dip_rad`` None: the median inclination over the samples of ``mask`` whose strength passes
+    the magnitude test. Returns ``(disturbance, track, magnetic heading, gyro heading)``, ``(T,)`` each
+    but the first two.
+    """
+    tests = DisturbanceTests() if tests is None else tests
+    if reference_dip_rad is None:
+        up = geometry.quat_rotate(
+            geometry.quat_conjugate(attitude), jnp.array([0.0, 0.0, 1.0], field_uT.dtype)
+        )
+        strength = jnp.linalg.norm(field_uT, axis=-1)
+        plausible = mask & (jnp.abs(strength - reference_field_uT) <= tests.magnitude_tol_uT)
+        reference_dip_rad = _masked_median(inclination(field_uT, up), plausible)
+    disturbance = detect_disturbance(
+        field_uT,
+        attitude,
+        fs,
+        reference_field_uT=reference_field_uT,
+        reference_dip_rad=reference_dip_rad,
+        nis_rejected=nis_rejected,
+        mask=mask,
+        tests=tests,
+    )
+    roll, pitch, _ = geometry.quat_to_euler(attitude)
+    mag_heading = magnetic_heading(field_uT, roll, pitch, declination_rad)
+    gyro_heading = geometry.heading_from_quat(attitude)
+    track = heading_filter(
+        gyro_heading,
+        mag_heading,
+        ~disturbance.disturbed,
+        fs,
+        initial_heading=initial_heading,
+        params=params,
+        mask=mask,
+    )
+    return disturbance, track, mag_heading, gyro_heading
+
+
 def robust_heading(
     recording: Recording,
     fit: EllipsoidFit | None = None,
@@ -300,48 +380,33 @@ def robust_heading(
         tilt_gain=tilt_gain,
     )
 
-    strength = jnp.linalg.norm(field, axis=-1)
     if reference_field_uT is None:
+        strength = jnp.linalg.norm(field, axis=-1)
         reference_field_uT = fit.field if fit is not None else _masked_median(strength, mask)
     nis_rejected = None
     if residual_bias:
-        # Learn the bias only where the strength is plausible (the dip needs the corrected field first).
-        plausible = mask & (jnp.abs(strength - reference_field_uT) <= tests.magnitude_tol_uT)
-        bias_track = track_residual_bias(
+        bias_track = held_residual_bias(
             field,
-            reference_field=reference_field_uT,
+            reference_field_uT=reference_field_uT,
+            mask=mask,
+            magnitude_tol_uT=tests.magnitude_tol_uT,
             process_std_uT=bias_process_std_uT,
             measurement_std_uT=bias_measurement_std_uT,
-            mask=plausible,
             gate_probability=nis_gate_probability,
         )
         field, nis_rejected = bias_track.corrected_uT, bias_track.gated
-        strength = jnp.linalg.norm(field, axis=-1)
-    if reference_dip_rad is None:
-        up = geometry.quat_rotate(geometry.quat_conjugate(attitude), jnp.array([0.0, 0.0, 1.0], field.dtype))
-        plausible = mask & (jnp.abs(strength - reference_field_uT) <= tests.magnitude_tol_uT)
-        reference_dip_rad = _masked_median(inclination(field, up), plausible)
-    disturbance = detect_disturbance(
+    disturbance, track, mag_heading, gyro_heading = fuse_disturbance_aware(
         field,
         attitude,
         fs,
+        mask=mask,
+        initial_heading=heading0,
         reference_field_uT=reference_field_uT,
         reference_dip_rad=reference_dip_rad,
         nis_rejected=nis_rejected,
-        mask=mask,
+        declination_rad=declination_rad,
         tests=tests,
-    )
-    roll, pitch, _ = geometry.quat_to_euler(attitude)
-    mag_heading = magnetic_heading(field, roll, pitch, declination_rad)
-    gyro_heading = geometry.heading_from_quat(attitude)
-    track = heading_filter(
-        gyro_heading,
-        mag_heading,
-        ~disturbance.disturbed,
-        fs,
-        initial_heading=heading0,
         params=params,
-        mask=mask,
     )
     # Replace the heading: a rotation about the vertical by the filter's correction of the gyro heading.
     correction = geometry.angle_diff(track.heading_rad, gyro_heading)
