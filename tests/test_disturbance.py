@@ -266,3 +266,40 @@ def test_robust_heading_rejects_bad_options(disturbed_walk):
         robust_heading(recording, gyro_bias="mean")
     with pytest.raises(ValueError, match="no sample"):
         robust_heading(recording, mask=np.zeros(recording.t.shape[0], bool))
+
+
+def test_pipeline_robust_fusion_reads_the_filter_at_the_steps(disturbed_walk):
+    from pdrjax.pdr import PdrParams, run
+
+    recording, truth, _, _ = disturbed_walk
+    params = PdrParams(declination_rad=float(np.radians(-2.76)))
+    kwargs = {"scheme": "online", "max_steps": 320, "gyro_bias": "none"}
+    robust = run(recording, params, fusion="robust", **kwargs)
+    paper = run(recording, params, **kwargs)
+    mask = np.asarray(robust.steps.mask)
+    np.testing.assert_array_equal(np.asarray(robust.steps.index), np.asarray(paper.steps.index))
+    true_heading = np.asarray(truth.heading_rad)[np.asarray(robust.steps.index)]
+
+    def rmse(result):
+        error = np.asarray(geometry.angle_diff(result.heading_rad, true_heading))[mask]
+        return float(np.degrees(np.sqrt(np.mean(error**2))))
+
+    # Past the dipoles Eq. 33 follows the disturbed field on some steps; the robust heading does not.
+    assert rmse(robust) < rmse(paper)
+    fused = np.asarray(robust.fused)
+    assert 0 < fused[mask].sum() < mask.sum() and not fused[~mask].any()
+    with pytest.raises(ValueError, match="fusion must be one of"):
+        run(recording, params, fusion="magic", **kwargs)
+
+
+def test_pipeline_robust_fusion_vmaps_over_walks():
+    from pdrjax.pdr import run
+    from pdrjax.sim import Scenario, simulate
+
+    scenario = Scenario(fs=50.0, calibration_s=15.0, still_s=5.0, walk_s=40.0, max_steps=100)
+    recordings, _ = jax.vmap(lambda k: simulate(scenario, key=k))(jax.random.split(jax.random.PRNGKey(8), 2))
+    batched = jax.vmap(lambda r: run(r, scheme="online", max_steps=100, fusion="robust").heading_rad)(
+        recordings
+    )
+    single = run(jax.tree.map(lambda x: x[1], recordings), scheme="online", max_steps=100, fusion="robust")
+    np.testing.assert_allclose(batched[1], single.heading_rad, atol=1e-9)

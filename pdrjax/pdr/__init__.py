@@ -21,6 +21,7 @@ from pdrjax.pdr.metrics import heading_rmse as heading_rmse
 from pdrjax.pdr.metrics import match_events as match_events
 from pdrjax.pdr.metrics import positions_at as positions_at
 from pdrjax.pdr.metrics import step_scores as step_scores
+from pdrjax.pdr.pipeline import FUSIONS as FUSIONS
 from pdrjax.pdr.pipeline import SCHEMES as SCHEMES
 from pdrjax.pdr.pipeline import PdrParams as PdrParams
 from pdrjax.pdr.pipeline import PdrResult as PdrResult
@@ -43,6 +44,7 @@ from pdrjax.pdr.trajectory import closed_loop_error_percent as closed_loop_error
 from pdrjax.pdr.trajectory import dead_reckon as dead_reckon
 
 __all__ = [
+    "FUSIONS",
     "REASONS",
     "SCHEMES",
     "Disturbance",

@@ -25,14 +25,17 @@ from jaxtyping import Array, ArrayLike, Bool, Float
 from pdrjax import geometry
 from pdrjax._platform import is_traced
 from pdrjax.magnetics import NUM_PARAMETERS, EllipsoidFit, fit_ellipsoid, track_residual_bias
+from pdrjax.pdr.disturbance import DisturbanceTests
 from pdrjax.pdr.fusion import fuse_heading
 from pdrjax.pdr.heading import gyro_attitude, magnetic_heading, tilt_from_gravity
+from pdrjax.pdr.robust_heading import HeadingFilterParams, fuse_disturbance_aware, held_residual_bias
 from pdrjax.pdr.step_length import StepModel, step_lengths
 from pdrjax.pdr.steps import Steps, detect_steps
 from pdrjax.pdr.trajectory import closed_loop_error_percent, dead_reckon
 from pdrjax.types import Recording
 
 __all__ = [
+    "FUSIONS",
     "SCHEMES",
     "PdrParams",
     "PdrResult",
@@ -48,6 +51,10 @@ Scheme = Literal["uncalibrated", "initial", "online", "gyro_only", "mag_only"]
 GyroBias = Literal["still", "none"]
 GYRO_BIAS = ("still", "none")
 SCHEMES = ("uncalibrated", "initial", "online", "gyro_only", "mag_only")
+# How the magnetometer schemes combine gyro and magnetic heading: the paper's Eq. 33 per step, or the
+# disturbance-aware filter of `pdrjax.pdr.robust_heading` per sample (beyond the paper).
+Fusion = Literal["eq33", "robust"]
+FUSIONS = ("eq33", "robust")
 
 
 class PdrParams(eqx.Module):
@@ -139,6 +146,8 @@ class _Prepared(eqx.Module):
     heading0: Array  # () initial (magnetic) heading
     gyro_at_start: Array  # () gyro heading at the start of the walk
     fit: EllipsoidFit
+    nis_rejected: Array  # (T,) samples the held residual-bias filter gated (robust online only)
+    reference_field: Array  # () undisturbed field strength the scheme's field should have
 
 
 def calibration_samples(
@@ -179,10 +188,14 @@ def _prepare(
     max_samples: int,
     fit: EllipsoidFit | None = None,
     gyro_bias: GyroBias = "still",
+    fusion: Fusion = "eq33",
+    tests: DisturbanceTests | None = None,
 ) -> _Prepared:
     """Steps 1–4 of the module docstring: calibration per scheme, alignment, gyro attitude."""
     if scheme not in SCHEMES:
         raise ValueError(f"run: scheme must be one of {SCHEMES}, got {scheme!r}")
+    if fusion not in FUSIONS:
+        raise ValueError(f"run: fusion must be one of {FUSIONS}, got {fusion!r}")
     if gyro_bias not in GYRO_BIAS:
         raise ValueError(f"run: gyro_bias must be one of {GYRO_BIAS}, got {gyro_bias!r}")
     if not is_traced(recording.acc, recording.still, recording.walk, recording.calibration):
@@ -194,18 +207,30 @@ def _prepare(
     still = still & (jnp.arange(still.shape[0]) < first_walk)
 
     fit = fit_calibration(recording, max_samples) if fit is None else fit
+    nis_rejected = jnp.zeros(walk.shape, bool)
+    # Without a usable fit the mean magnitude stands in (the result is flagged by fit.ok anyway).
+    mean_strength = jnp.mean(jnp.linalg.norm(recording.mag, axis=-1))
+    reference_field = jnp.where(fit.ok & (scheme != "uncalibrated"), fit.field, mean_strength)
     if scheme == "uncalibrated":
         field = recording.mag
     else:
         # A failed fit (flagged in result.fit) falls back to the raw readings rather than NaN.
         field = jnp.where(fit.ok, fit.correct(recording.mag), recording.mag)
-        if scheme == "online":
+        if scheme == "online" and fusion == "robust":
+            # Held while disturbed: no learning from an implausible strength, gated by its NIS.
+            track = held_residual_bias(
+                field,
+                reference_field_uT=reference_field,
+                mask=walk,
+                magnitude_tol_uT=None if tests is None else tests.magnitude_tol_uT,
+                process_std_uT=params.bias_process_std_uT,
+                measurement_std_uT=params.bias_measurement_std_uT,
+            )
+            field, nis_rejected = track.corrected_uT, track.gated
+        elif scheme == "online":
             track = track_residual_bias(
                 field,
-                # Without a fit, the mean magnitude stands in (the result is flagged by fit.ok anyway).
-                reference_field=jnp.where(
-                    fit.ok, fit.field, jnp.mean(jnp.linalg.norm(recording.mag, axis=-1))
-                ),
+                reference_field=reference_field,
                 process_std_uT=params.bias_process_std_uT,
                 measurement_std_uT=params.bias_measurement_std_uT,
                 mask=walk,
@@ -233,6 +258,8 @@ def _prepare(
         heading0=heading0,
         gyro_at_start=geometry.heading_from_quat(attitude[first_walk]),
         fit=fit,
+        nis_rejected=nis_rejected,
+        reference_field=reference_field,
     )
 
 
@@ -244,6 +271,9 @@ def run(
     step_model: StepModel = "power",
     max_calibration_samples: int = 4096,
     gyro_bias: GyroBias = "still",
+    fusion: Fusion = "eq33",
+    disturbance_tests: DisturbanceTests | None = None,
+    heading_filter_params: HeadingFilterParams | None = None,
 ) -> PdrResult:
     """Run the PDR pipeline on one recording with one of the schemes (see the module docstring).
 
@@ -255,14 +285,24 @@ def run(
     delivered (right for phones, whose driver removes the bias, held in a hand that slowly turns by a
     few mrad/s: on the IPIN logs that "bias" is 5–10 mrad/s and would add 0.3–0.6°/s of drift).
 
+    ``fusion`` (static) for the magnetometer schemes: ``"eq33"`` (default, the paper's per-step rule
+    exactly as written, `fuse_heading`) or ``"robust"``: per sample, magnetic disturbances are detected
+    (`pdrjax.pdr.detect_disturbance`, thresholds ``disturbance_tests``), the online scheme's residual-bias
+    filter is held while they last (`pdrjax.pdr.robust_heading.held_residual_bias`), and the heading is
+    the disturbance-aware filter's (`pdrjax.pdr.heading_filter`, ``heading_filter_params``), read at the
+    steps; ``fused`` then marks steps where the field was trusted.
+
     Raises:
         ValueError: an unknown scheme; on concrete input also a recording without a walk, without a still
             phase before it, with a calibration phase too short to fit (magnetometer schemes), or in
             which no step is detected. Under jit/vmap these show as ``fit.ok`` False or zero steps.
     """
     params = PdrParams() if params is None else params
-    prepared = _prepare(recording, params, scheme, max_calibration_samples, gyro_bias=gyro_bias)
-    return _run_prepared(recording, params, scheme, prepared, max_steps, step_model)
+    prepared = _prepare(
+        recording, params, scheme, max_calibration_samples, None, gyro_bias, fusion, disturbance_tests
+    )
+    robust = (fusion, disturbance_tests, heading_filter_params)
+    return _run_prepared(recording, params, scheme, prepared, max_steps, step_model, robust)
 
 
 def run_schemes(
@@ -273,6 +313,9 @@ def run_schemes(
     step_model: StepModel = "power",
     max_calibration_samples: int = 4096,
     gyro_bias: GyroBias = "still",
+    fusion: Fusion = "eq33",
+    disturbance_tests: DisturbanceTests | None = None,
+    heading_filter_params: HeadingFilterParams | None = None,
 ) -> dict[str, PdrResult]:
     """`run` for several schemes of one recording, sharing the calibration fit: ``{scheme: PdrResult}``."""
     params = PdrParams() if params is None else params
@@ -285,16 +328,25 @@ def run_schemes(
             recording,
             params,
             scheme,
-            _prepare(recording, params, scheme, max_calibration_samples, fit, gyro_bias),
+            _prepare(
+                recording, params, scheme, max_calibration_samples, fit, gyro_bias, fusion, disturbance_tests
+            ),
             max_steps,
             step_model,
+            (fusion, disturbance_tests, heading_filter_params),
         )
         for scheme in schemes
     }
 
 
 def _run_prepared(
-    recording: Recording, params: PdrParams, scheme: str, prepared: _Prepared, max_steps: int, step_model: str
+    recording: Recording,
+    params: PdrParams,
+    scheme: str,
+    prepared: _Prepared,
+    max_steps: int,
+    step_model: str,
+    robust: tuple = ("eq33", None, None),
 ) -> PdrResult:
     dtype = recording.acc.dtype
     attitude, field, walk = prepared.attitude, prepared.field, prepared.walk
@@ -321,6 +373,21 @@ def _run_prepared(
         heading, fused = gyro_heading, jnp.zeros_like(steps.mask)
     elif scheme == "mag_only":
         heading, fused = mag_heading, steps.mask
+    elif robust[0] == "robust":
+        disturbance, track, _, _ = fuse_disturbance_aware(
+            field,
+            attitude,
+            recording.fs,
+            mask=walk,
+            initial_heading=prepared.heading0,
+            reference_field_uT=prepared.reference_field,
+            nis_rejected=prepared.nis_rejected if scheme == "online" else None,
+            declination_rad=params.declination_rad,
+            tests=robust[1],
+            params=robust[2],
+        )
+        heading = track.heading_rad[steps.index]
+        fused = ~disturbance.disturbed[steps.index] & steps.mask
     else:
         heading, fused = fuse_heading(
             gyro_heading,
