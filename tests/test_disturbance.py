@@ -292,14 +292,16 @@ def test_pipeline_robust_fusion_reads_the_filter_at_the_steps(disturbed_walk):
         run(recording, params, fusion="magic", **kwargs)
 
 
-def test_pipeline_robust_fusion_vmaps_over_walks():
+def test_pipeline_robust_fusion_vmaps_over_walks(disturbed_walk):
     from pdrjax.pdr import run
-    from pdrjax.sim import Scenario, simulate
 
-    scenario = Scenario(fs=50.0, calibration_s=15.0, still_s=5.0, walk_s=40.0, max_steps=100)
-    recordings, _ = jax.vmap(lambda k: simulate(scenario, key=k))(jax.random.split(jax.random.PRNGKey(8), 2))
-    batched = jax.vmap(lambda r: run(r, scheme="online", max_steps=100, fusion="robust").heading_rad)(
-        recordings
-    )
-    single = run(jax.tree.map(lambda x: x[1], recordings), scheme="online", max_steps=100, fusion="robust")
-    np.testing.assert_allclose(batched[1], single.heading_rad, atol=1e-9)
+    recording, _, _, _ = disturbed_walk
+    # Two walks in a batch (the second with its field shifted by 20 µT during the walk: disturbed
+    # throughout); fs is traced under vmap, so window and hold lengths must be too.
+    offset = 20.0 * recording.walk.astype(recording.mag.dtype)[:, None]
+    shifted = eqx.tree_at(lambda r: r.mag, recording, recording.mag + offset)
+    batch = jax.tree.map(lambda a, b: jnp.stack([a, b]), recording, shifted)
+    kwargs = {"scheme": "initial", "max_steps": 320, "gyro_bias": "none", "fusion": "robust"}
+    batched = jax.vmap(lambda r: run(r, **kwargs).heading_rad)(batch)
+    np.testing.assert_allclose(batched[1], run(shifted, **kwargs).heading_rad, atol=1e-9)
+    assert not np.allclose(batched[0], batched[1])
