@@ -187,3 +187,16 @@ def test_fusion_runs_on_the_excerpt():
     assert evaluation.checks["calib"] == "calib_mag_Nexus5_d1"
     assert all(row["n"] > 500 and np.isfinite(row["rmse_deg"]) for row in rows.values())
     assert rows["fus_ell"]["rmse_deg"] < 10.0 and rows["fus_rej"]["rmse_deg"] < 10.0
+
+
+def test_pdrjax_estimators_score_beside_the_references_on_the_excerpt():
+    evaluation = tyrex_heading.evaluate_walk(
+        WALK, CALIBS, {"gyro": tyrex_heading.gyro_only, **tyrex_heading.PDRJAX_ESTIMATORS}
+    )
+    rows = {row["method"]: row for row in evaluation.rows}
+    assert list(rows) == ["gyro", "pdrjax_robust", "pdrjax_no_detection"]
+    # pdrjax's rows cover every scored frame (gyro-only starts at the first one, so has one fewer); on
+    # 10 s of a clean walk pdrjax's heading stays within a few degrees of the capture, as gyro-only does.
+    scored = evaluation.checks["scored_frames"]
+    assert rows["pdrjax_robust"]["n"] == rows["pdrjax_no_detection"]["n"] == scored
+    assert rows["pdrjax_robust"]["rmse_deg"] < 3.0 and rows["pdrjax_no_detection"]["rmse_deg"] < 6.0
