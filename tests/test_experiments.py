@@ -29,9 +29,10 @@ def _compose(overrides=()):
         return compose(config_name="config", overrides=list(overrides))
 
 
-def test_the_six_experiments_exist():
+def test_the_seven_experiments_exist():
     assert EXPERIMENTS == [
         "coverage",
+        "disturbances",
         "paper",
         "stress_drift",
         "stress_noise",

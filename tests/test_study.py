@@ -105,6 +105,14 @@ def test_bad_arguments_raise_clear_errors():
         monte_carlo(TINY, num_walks=0, progress=False)
     with pytest.raises(ValueError, match="chunk_size"):
         monte_carlo(TINY, num_walks=1, chunk_size=0, progress=False)
+    with pytest.raises(ValueError, match="fusion must be one of"):
+        monte_carlo(TINY, num_walks=1, fusion="magic", progress=False)
+
+
+def test_robust_fusion_runs_in_the_batch_and_is_recorded(small_table):
+    robust = monte_carlo(TINY, schemes=["online"], num_walks=2, fusion="robust", progress=False)
+    assert set(robust["fusion"]) == {"robust"} and set(small_table["fusion"]) == {"eq33"}
+    assert np.isfinite(robust["closed_loop_percent"]).all() and (robust["num_steps"] > 10).all()
 
 
 def _synthetic_table():

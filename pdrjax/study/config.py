@@ -17,7 +17,7 @@ import equinox as eqx
 import jax.numpy as jnp
 
 from pdrjax.magnetics import ErrorRanges
-from pdrjax.pdr import SCHEMES, PdrParams
+from pdrjax.pdr import FUSIONS, SCHEMES, PdrParams
 from pdrjax.sim import BMI160, IDEAL, MPU9250, Scenario, stadium
 
 __all__ = [
@@ -117,6 +117,8 @@ class StudyConfig:
     seed: int = 0
     chunk_size: int = 10
     schemes: list[str] = field(default_factory=lambda: ["uncalibrated", "initial", "online"])
+    # "eq33" (the paper's fusion) or "robust" (pdrjax.pdr.robust_heading's filter); see pdrjax.pdr.run.
+    fusion: str = "eq33"
     grid: dict[str, list[float]] = field(default_factory=dict)
     precision: str = "float32"
     figures: bool = True
@@ -170,6 +172,7 @@ def validate(config: Config) -> None:
         bool(study.schemes) and not unknown,
         f"study.schemes must be a non-empty subset of {SCHEMES}, got {list(study.schemes)}",
     )
+    _check(study.fusion in FUSIONS, f"study.fusion must be one of {FUSIONS}, got {study.fusion!r}")
     _check(
         0 <= study.figure_walk < study.num_walks,
         f"study.figure_walk must lie in [0, num_walks), got {study.figure_walk}",

@@ -66,7 +66,10 @@ def run_experiment(config: Config, out_dir: str | Path, *, progress=True) -> Exp
     if results_path.exists() and (out_dir / "study.json").exists():
         # Refuses a directory that holds another configuration's results.
         prepare_out_dir(
-            out_dir, describe(scenario, params, study.schemes, study.grid, study.num_walks, study.seed, flat)
+            out_dir,
+            describe(
+                scenario, params, study.schemes, study.grid, study.num_walks, study.seed, flat, study.fusion
+            ),
         )
         table = pd.read_csv(results_path)
         skipped = True
@@ -82,6 +85,7 @@ def run_experiment(config: Config, out_dir: str | Path, *, progress=True) -> Exp
             out_dir=out_dir,
             config=flat,
             progress=progress,
+            fusion=study.fusion,
         )
         _write_csv(table, results_path)
         skipped = False

@@ -33,7 +33,7 @@ import numpy as np
 import pandas as pd
 
 from pdrjax.magnetics.ellipsoid import FitResult
-from pdrjax.pdr import SCHEMES, PdrParams, evaluate, run_schemes
+from pdrjax.pdr import FUSIONS, SCHEMES, PdrParams, evaluate, run_schemes
 from pdrjax.sim import Scenario, simulate
 from pdrjax.study.files import atomic_write
 from pdrjax.study.provenance import provenance
@@ -119,12 +119,12 @@ def _simulate_batch(scenario: Scenario, keys: jax.Array):
 
 
 @eqx.filter_jit
-def _run_batch(recordings, params: PdrParams, schemes: tuple[str, ...], max_steps: int):
+def _run_batch(recordings, params: PdrParams, schemes: tuple[str, ...], max_steps: int, fusion: str = "eq33"):
     """Points × walks: vmap over the stacked `PdrParams` (outer) and the recordings (inner); all schemes
     of a walk share its calibration fit (`pdrjax.pdr.run_schemes`)."""
 
     def one(recording, p):
-        results = run_schemes(recording, p, schemes, max_steps=max_steps)
+        results = run_schemes(recording, p, schemes, max_steps=max_steps, fusion=fusion)
         return {
             scheme: {
                 "positions_m": result.positions_m,
@@ -181,9 +181,12 @@ def _config_hash(description: Mapping) -> str:
     return hashlib.sha256(json.dumps(description, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
-def describe(scenario, params, schemes, grid, num_walks, seed, config) -> dict:
+def describe(scenario, params, schemes, grid, num_walks, seed, config, fusion="eq33") -> dict:
     """What identifies a study's results (hashed into ``study.json``; a rerun must match it)."""
+    # The paper's fusion adds no key, so the results of studies made before the option still resume.
+    extra = {} if fusion == "eq33" else {"fusion": fusion}
     return {
+        **extra,
         "num_walks": num_walks,
         "seed": seed,
         "schemes": list(schemes),
@@ -225,6 +228,7 @@ def monte_carlo(
     out_dir: str | Path | None = None,
     config: Mapping | None = None,
     progress: bool | Callable[[str], None] = True,
+    fusion: str = "eq33",
 ) -> pd.DataFrame:
     """Run the Monte Carlo study (see the module docstring) and return its table.
 
@@ -237,6 +241,8 @@ def monte_carlo(
         out_dir: where finished chunks are kept (resume); None keeps everything in memory.
         config: a flat mapping recorded in every row (e.g. the flattened Hydra config).
         progress: print progress to stderr (True), not at all (False), or call this function.
+        fusion: the magnetometer schemes' heading fusion (`pdrjax.pdr.FUSIONS`: ``"eq33"``, the paper's,
+            or ``"robust"``); recorded in the ``fusion`` column.
 
     Returns:
         A DataFrame, one row per walk × scheme × point: ``walk``, ``seed``, ``scheme``, ``point``, the
@@ -249,6 +255,8 @@ def monte_carlo(
     unknown = [s for s in schemes if s not in SCHEMES]
     if unknown or not schemes:
         raise ValueError(f"monte_carlo: schemes must be a non-empty subset of {SCHEMES}, got {schemes}")
+    if fusion not in FUSIONS:
+        raise ValueError(f"monte_carlo: fusion must be one of {FUSIONS}, got {fusion!r}")
     if not isinstance(num_walks, int) or num_walks < 1:
         raise ValueError(f"monte_carlo: num_walks must be a positive integer, got {num_walks!r}")
     if not isinstance(chunk_size, int) or chunk_size < 1:
@@ -259,7 +267,7 @@ def monte_carlo(
     config = dict(config or {})
     info = provenance()
     report = (lambda msg: print(msg, file=sys.stderr, flush=True)) if progress is True else progress
-    description = describe(scenario, params, schemes, grid, num_walks, seed, config)
+    description = describe(scenario, params, schemes, grid, num_walks, seed, config, fusion)
     chunk_dir = None if out_dir is None else prepare_out_dir(Path(out_dir), description)
 
     # Points that share a scenario are vmapped together: (scenario, stacked PdrParams, point indices).
@@ -287,7 +295,9 @@ def monte_carlo(
         for point_scenario, stacked, indices in groups:
             recordings, truths = _simulate_batch(point_scenario, keys)
             host_recordings, host_truths = jax.device_get((recordings, truths))
-            all_outputs = jax.device_get(_run_batch(recordings, stacked, tuple(schemes), scenario.max_steps))
+            all_outputs = jax.device_get(
+                _run_batch(recordings, stacked, tuple(schemes), scenario.max_steps, fusion)
+            )
             for scheme in schemes:
                 outputs = all_outputs[scheme]
                 for j, point_index in enumerate(indices):
@@ -296,6 +306,7 @@ def monte_carlo(
                             "walk": start + w,
                             "seed": seed,
                             "scheme": scheme,
+                            "fusion": fusion,
                             "point": point_index,
                             **points[point_index],
                         }
