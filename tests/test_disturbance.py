@@ -292,16 +292,18 @@ def test_pipeline_robust_fusion_reads_the_filter_at_the_steps(disturbed_walk):
         run(recording, params, fusion="magic", **kwargs)
 
 
-def test_pipeline_robust_fusion_vmaps_over_walks(disturbed_walk):
-    from pdrjax.pdr import run
+def test_detection_vmaps_over_sample_rates():
+    # Window and hold lengths follow a traced fs (the pipeline under vmap over walks, as in
+    # pdrjax.study.monte_carlo, whose robust-fusion batch is tested in tests/test_study.py).
+    _, attitude, field = _turning_body()
+    body = _to_body(attitude, field.at[SPAN].multiply(1.25))
 
-    recording, _, _, _ = disturbed_walk
-    # Two walks in a batch (the second with its field shifted by 20 µT during the walk: disturbed
-    # throughout); fs is traced under vmap, so window and hold lengths must be too.
-    offset = 20.0 * recording.walk.astype(recording.mag.dtype)[:, None]
-    shifted = eqx.tree_at(lambda r: r.mag, recording, recording.mag + offset)
-    batch = jax.tree.map(lambda a, b: jnp.stack([a, b]), recording, shifted)
-    kwargs = {"scheme": "initial", "max_steps": 320, "gyro_bias": "none", "fusion": "robust"}
-    batched = jax.vmap(lambda r: run(r, **kwargs).heading_rad)(batch)
-    np.testing.assert_allclose(batched[1], run(shifted, **kwargs).heading_rad, atol=1e-9)
-    assert not np.allclose(batched[0], batched[1])
+    def detect(fs):
+        return detect_disturbance(body, attitude, fs, reference_field_uT=STRENGTH, reference_dip_rad=DIP)
+
+    batched = jax.vmap(detect)(jnp.array([50.0, 100.0]))
+    for i, fs in enumerate((50.0, 100.0)):
+        np.testing.assert_array_equal(batched.reasons[i], detect(fs).reasons)
+    # The same 1-s hold is 50 samples at 50 Hz and 100 at 100 Hz.
+    held = np.asarray((batched.reasons & REASONS["hold"]) != 0).sum(axis=1)
+    np.testing.assert_array_equal(held, [50, 100])
