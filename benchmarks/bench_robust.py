@@ -146,10 +146,8 @@ def main() -> None:
         np.abs(np.asarray(geometry.angle_diff(batched[0], jnp.asarray(reference, batched.dtype))))
     )
     print(f"numpy per-sample loop:  {samples / loop / 1e6:7.2f} M samples/s (one walk)")
-    print(
-        f"speed-up {samples / loop and (args.walks * samples / steady) / (samples / loop):.0f}x; "
-        f"max |heading difference| {difference.max():.2e} deg"
-    )
+    speedup = (args.walks * samples / steady) / (samples / loop)
+    print(f"speed-up {speedup:.0f}x; max |heading difference| {difference.max():.2e} deg")
 
 
 if __name__ == "__main__":
