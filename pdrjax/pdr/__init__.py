@@ -1,6 +1,8 @@
 """PDR pipeline (paper §2): steps, step length, attitude and heading, fusion, dead reckoning, schemes.
 
 `run` is the exact pipeline (evaluate with it); `run_smooth` its differentiable relaxation (fit with it).
+Beyond the paper: `detect_disturbance` (per-sample magnetic disturbance tests with reasons) and
+`robust_heading` / `heading_filter` (a heading that survives them), also as ``run(..., fusion="robust")``.
 """
 
 from pdrjax.pdr.disturbance import REASONS as REASONS

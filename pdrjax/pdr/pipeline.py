@@ -1,4 +1,4 @@
-"""The PDR pipeline and the paper's three schemes (hard decisions; the smooth relaxation is to come).
+"""The PDR pipeline and the paper's three schemes (hard decisions; `pdrjax.pdr.run_smooth` relaxes them).
 
 ``run(recording, params, scheme)``:
 
@@ -9,7 +9,9 @@
 3. initial heading: tilt-compensated magnetic heading of the mean still-phase field (Eq. 28–30);
 4. gyro attitude by quaternion propagation (Eq. 31–32) from that initial attitude;
 5. steps (Eq. 26) and their lengths (Eq. 27); per step the gyro heading and the magnetic heading (tilt
-   compensated with the gyro's roll and pitch), fused by Eq. 33 (or one of them alone);
+   compensated with the gyro's roll and pitch), fused by Eq. 33 (or one of them alone); with
+   ``fusion="robust"`` instead, the disturbance-aware per-sample heading of `pdrjax.pdr.robust_heading`
+   (detection, held residual-bias filter, gyro heading-rate bias) read at the steps;
 6. dead reckoning (Eq. 34) from the origin.
 """
 
