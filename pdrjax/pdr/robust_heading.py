@@ -62,7 +62,8 @@ class HeadingFilterParams(eqx.Module):
 
     Defaults are for a consumer MEMS gyro (angle random walk ~0.3°/√s including tilt-estimation
     errors folded into the heading) and an indoor magnetic heading good to ~5° with errors correlated
-    over ~1 s of walking.
+    over ~5 s of walking. Chosen on the two Tyrex development walks (heading RMSE, clean / perturbed,
+    at an earlier state of this filter): 1 s 1.38° / 5.19°, 5 s 1.38° / 5.17°, 20 s 1.35° / 5.62°.
     """
 
     gyro_noise_rad_sqrt_s: Float[ArrayLike, ""] = float(np.deg2rad(0.3))
