@@ -34,7 +34,7 @@ from jaxtyping import Array, ArrayLike, Bool, Float, Int
 from pdrjax import geometry
 from pdrjax.pdr.heading import magnetic_heading
 
-__all__ = ["REASONS", "Disturbance", "DisturbanceTests", "detect_disturbance", "inclination"]
+__all__ = ["REASONS", "Disturbance", "DisturbanceTests", "body_geometry", "detect_disturbance", "inclination"]
 
 REASONS = {"magnitude": 1, "dip": 2, "nis": 4, "heading_rate": 8, "hold": 16}
 """Bit of each reason in `Disturbance.reasons`."""
@@ -119,6 +119,7 @@ def detect_disturbance(
     nis_rejected: Bool[Array, " T"] | None = None,
     mask: Bool[Array, " T"] | None = None,
     tests: DisturbanceTests | None = None,
+    body: tuple[Array, Array, Array] | None = None,
 ) -> Disturbance:
     """Test every sample of a calibrated field for a disturbance (see the module docstring).
 
@@ -133,6 +134,7 @@ def detect_disturbance(
             (`pdrjax.magnetics.BiasTrack.gated`); None skips the NIS test.
         mask: ``(T,)`` samples to test (e.g. the walk); others are left undisturbed with no reason.
         tests: the thresholds (default `DisturbanceTests()`).
+        body: `body_geometry` of ``(field_body_uT, attitude)`` when the caller has it already.
 
     Returns:
         A `Disturbance`.
@@ -145,13 +147,39 @@ def detect_disturbance(
         )
     tests = DisturbanceTests() if tests is None else tests
     mask = jnp.ones(num, bool) if mask is None else jnp.asarray(mask, bool)
-    return _detect(
-        field_body_uT, attitude, fs, reference_field_uT, reference_dip_rad, nis_rejected, mask, tests
+    body = body_geometry(field_body_uT, attitude) if body is None else body
+    return _detect(field_body_uT, *body, fs, reference_field_uT, reference_dip_rad, nis_rejected, mask, tests)
+
+
+def body_geometry(
+    field_body_uT: Float[Array, "T 3"],
+    attitude: Float[Array, "T 4"],
+    declination_rad: Float[ArrayLike, ""] = 0.0,
+) -> tuple[Float[Array, "T 3"], Float[Array, " T"], Float[Array, " T"]]:
+    """What the tests read from the attitude: ``(up direction in the body frame (T, 3), tilt-compensated
+    magnetic heading (T,) with ``declination_rad``, gyro heading (T,))``; only heading changes are tested,
+    so the declination does not matter to them."""
+    up_body = geometry.quat_rotate(
+        geometry.quat_conjugate(attitude), jnp.array([0.0, 0.0, 1.0], field_body_uT.dtype)
     )
+    roll, pitch, _ = geometry.quat_to_euler(attitude)
+    mag_heading = magnetic_heading(field_body_uT, roll, pitch, declination_rad)
+    return up_body, mag_heading, geometry.heading_from_quat(attitude)
 
 
 @eqx.filter_jit
-def _detect(field_body_uT, attitude, fs, reference_field_uT, reference_dip_rad, nis_rejected, mask, tests):
+def _detect(
+    field_body_uT,
+    up_body,
+    mag_heading,
+    gyro_heading,
+    fs,
+    reference_field_uT,
+    reference_dip_rad,
+    nis_rejected,
+    mask,
+    tests,
+):
     num = field_body_uT.shape[0]
     dtype = field_body_uT.dtype
     fs = jnp.asarray(fs, dtype)
@@ -159,12 +187,7 @@ def _detect(field_body_uT, attitude, fs, reference_field_uT, reference_dip_rad, 
     lag = jnp.maximum(jnp.round(jnp.asarray(tests.window_s, dtype) * fs), 1).astype(index.dtype)
     hold = jnp.maximum(jnp.round(jnp.asarray(tests.hold_s, dtype) * fs), 0).astype(index.dtype)
     magnitude_error = jnp.linalg.norm(field_body_uT, axis=-1) - jnp.asarray(reference_field_uT, dtype)
-    up_body = geometry.quat_rotate(geometry.quat_conjugate(attitude), jnp.array([0.0, 0.0, 1.0], dtype))
     dip_error = inclination(field_body_uT, up_body) - jnp.asarray(reference_dip_rad, dtype)
-    # Heading of the levelled field (declination is irrelevant to a change of heading).
-    roll, pitch, _ = geometry.quat_to_euler(attitude)
-    mag_heading = magnetic_heading(field_body_uT, roll, pitch)
-    gyro_heading = geometry.heading_from_quat(attitude)
     rate_error = geometry.angle_diff(_window_change(mag_heading, lag), _window_change(gyro_heading, lag))
 
     failed = {

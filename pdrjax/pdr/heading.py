@@ -12,11 +12,17 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
-from jaxtyping import Array, ArrayLike, Float, Int
+from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
 from pdrjax import geometry
 
-__all__ = ["gyro_attitude", "magnetic_heading", "tilt_from_gravity"]
+__all__ = ["gyro_attitude", "initial_attitude", "magnetic_heading", "masked_mean", "tilt_from_gravity"]
+
+
+def masked_mean(x: Float[Array, "T C"], mask: Bool[Array, " T"]) -> Float[Array, " C"]:
+    """Mean of the rows of ``x`` where ``mask`` is True (0 where none is)."""
+    weights = mask.astype(x.dtype)[:, None]
+    return jnp.sum(x * weights, axis=0) / jnp.maximum(jnp.sum(weights), 1.0)
 
 
 def tilt_from_gravity(
@@ -40,6 +46,19 @@ def magnetic_heading(
     level = geometry.quat_from_euler(roll, pitch, jnp.zeros_like(roll))
     m = geometry.quat_rotate(level, field_body)
     return geometry.wrap_angle(jnp.arctan2(-m[..., 0], m[..., 1]) + declination_rad)
+
+
+def initial_attitude(
+    acc: Float[Array, "T 3"],
+    field_body: Float[Array, "T 3"],
+    mask: Bool[Array, " T"],
+    declination_rad: Float[ArrayLike, ""] = 0.0,
+) -> tuple[Float[Array, "4"], Float[Array, ""]]:
+    """Initial alignment (paper §2): roll and pitch from the mean specific force over ``mask`` (the sensor
+    at rest), heading from the mean field there (Eq. 28–30). Returns ``(attitude q_nb, heading)``."""
+    roll, pitch = tilt_from_gravity(masked_mean(acc, mask))
+    heading = magnetic_heading(masked_mean(field_body, mask), roll, pitch, declination_rad)
+    return geometry.quat_from_euler(roll, pitch, heading), heading
 
 
 def gyro_attitude(

@@ -29,7 +29,7 @@ from pdrjax._platform import is_traced
 from pdrjax.magnetics import NUM_PARAMETERS, EllipsoidFit, fit_ellipsoid, track_residual_bias
 from pdrjax.pdr.disturbance import DisturbanceTests
 from pdrjax.pdr.fusion import fuse_heading
-from pdrjax.pdr.heading import gyro_attitude, magnetic_heading, tilt_from_gravity
+from pdrjax.pdr.heading import gyro_attitude, initial_attitude, magnetic_heading, masked_mean
 from pdrjax.pdr.robust_heading import HeadingFilterParams, fuse_disturbance_aware, held_residual_bias
 from pdrjax.pdr.step_length import StepModel, step_lengths
 from pdrjax.pdr.steps import Steps, detect_steps
@@ -107,11 +107,6 @@ class PdrResult(eqx.Module):
     fused: Bool[Array, " S"]
     closed_loop_percent: Float[Array, ""]
     fit: EllipsoidFit
-
-
-def _masked_mean(x: Array, mask: Array) -> Array:
-    weights = mask.astype(x.dtype)[:, None]
-    return jnp.sum(x * weights, axis=0) / jnp.maximum(jnp.sum(weights), 1.0)
 
 
 def _check_recording(recording: Recording, scheme: str) -> None:
@@ -239,10 +234,8 @@ def _prepare(
             )
             field = track.corrected_uT
 
-    bias = jnp.zeros(3, recording.gyr.dtype) if gyro_bias == "none" else _masked_mean(recording.gyr, still)
-    roll0, pitch0 = tilt_from_gravity(_masked_mean(recording.acc, still))
-    heading0 = magnetic_heading(_masked_mean(field, still), roll0, pitch0, params.declination_rad)
-    initial = geometry.quat_from_euler(roll0, pitch0, heading0)
+    bias = jnp.zeros(3, recording.gyr.dtype) if gyro_bias == "none" else masked_mean(recording.gyr, still)
+    initial, heading0 = initial_attitude(recording.acc, field, still, params.declination_rad)
     attitude = gyro_attitude(
         initial,
         recording.gyr,
@@ -303,8 +296,17 @@ def run(
     prepared = _prepare(
         recording, params, scheme, max_calibration_samples, None, gyro_bias, fusion, disturbance_tests
     )
-    robust = (fusion, disturbance_tests, heading_filter_params)
-    return _run_prepared(recording, params, scheme, prepared, max_steps, step_model, robust)
+    return _run_prepared(
+        recording,
+        params,
+        scheme,
+        prepared,
+        max_steps,
+        step_model,
+        fusion,
+        disturbance_tests,
+        heading_filter_params,
+    )
 
 
 def run_schemes(
@@ -335,7 +337,9 @@ def run_schemes(
             ),
             max_steps,
             step_model,
-            (fusion, disturbance_tests, heading_filter_params),
+            fusion,
+            disturbance_tests,
+            heading_filter_params,
         )
         for scheme in schemes
     }
@@ -348,7 +352,9 @@ def _run_prepared(
     prepared: _Prepared,
     max_steps: int,
     step_model: str,
-    robust: tuple = ("eq33", None, None),
+    fusion: Fusion = "eq33",
+    tests: DisturbanceTests | None = None,
+    heading_params: HeadingFilterParams | None = None,
 ) -> PdrResult:
     dtype = recording.acc.dtype
     attitude, field, walk = prepared.attitude, prepared.field, prepared.walk
@@ -375,7 +381,7 @@ def _run_prepared(
         heading, fused = gyro_heading, jnp.zeros_like(steps.mask)
     elif scheme == "mag_only":
         heading, fused = mag_heading, steps.mask
-    elif robust[0] == "robust":
+    elif fusion == "robust":
         disturbance, track, _, _ = fuse_disturbance_aware(
             field,
             attitude,
@@ -385,8 +391,8 @@ def _run_prepared(
             reference_field_uT=prepared.reference_field,
             nis_rejected=prepared.nis_rejected if scheme == "online" else None,
             declination_rad=params.declination_rad,
-            tests=robust[1],
-            params=robust[2],
+            tests=tests,
+            params=heading_params,
         )
         heading = track.heading_rad[steps.index]
         fused = ~disturbance.disturbed[steps.index] & steps.mask

@@ -40,8 +40,14 @@ from jaxtyping import Array, ArrayLike, Bool, Float
 
 from pdrjax import geometry
 from pdrjax.magnetics import BiasTrack, EllipsoidFit, track_residual_bias
-from pdrjax.pdr.disturbance import Disturbance, DisturbanceTests, detect_disturbance, inclination
-from pdrjax.pdr.heading import gyro_attitude, magnetic_heading, tilt_from_gravity
+from pdrjax.pdr.disturbance import (
+    Disturbance,
+    DisturbanceTests,
+    body_geometry,
+    detect_disturbance,
+    inclination,
+)
+from pdrjax.pdr.heading import gyro_attitude, initial_attitude, masked_mean
 from pdrjax.types import Recording
 
 __all__ = [
@@ -156,9 +162,8 @@ def heading_filter(
         nis = innovation * innovation / (q00 + p.mag_heading_std_rad**2)
         use = ok & valid & ((nis < p.innovation_gate) | reacquiring)
         k0, k1 = q00 / s, q01 / s
-        wanted = k0 * innovation
-        applied = jnp.clip(wanted, -max_correction, max_correction)
-        scale = jnp.where(jnp.abs(wanted) > 0, applied / jnp.where(wanted == 0, 1.0, wanted), 1.0)
+        wanted = jnp.abs(k0 * innovation)
+        scale = jnp.where(wanted > max_correction, max_correction / jnp.maximum(wanted, max_correction), 1.0)
         # While slewing (correction capped) the innovation is mostly the correction not yet applied: it
         # says nothing about the bias, so the bias learns only from uncapped updates.
         k0, k1 = jnp.where(use, scale * k0, 0.0), jnp.where(use & (scale == 1.0), k1, 0.0)
@@ -201,7 +206,7 @@ class RobustHeading(eqx.Module):
 
     Attributes:
         attitude: ``(T, 4)`` body-to-nav attitude: the gyro's roll and pitch, the filter's heading.
-        heading_rad: ``(T,)`` the filter's heading (of the body's forward, +y, axis).
+        heading_rad: ``(T,)`` the filter's heading (of the body's forward, +y, axis; ``track.heading_rad``).
         mag_heading_rad: ``(T,)`` the tilt-compensated magnetic heading of the corrected field.
         gyro_heading_rad: ``(T,)`` the gyro attitude's own heading.
         field_uT: ``(T, 3)`` the corrected field (ellipsoid, then residual bias if tracked).
@@ -210,12 +215,15 @@ class RobustHeading(eqx.Module):
     """
 
     attitude: Float[Array, "T 4"]
-    heading_rad: Float[Array, " T"]
     mag_heading_rad: Float[Array, " T"]
     gyro_heading_rad: Float[Array, " T"]
     field_uT: Float[Array, "T 3"]
     disturbance: Disturbance
     track: HeadingTrack
+
+    @property
+    def heading_rad(self) -> Float[Array, " T"]:
+        return self.track.heading_rad
 
 
 def _masked_median(x: Array, mask: Array) -> Array:
@@ -270,10 +278,9 @@ def fuse_disturbance_aware(
     but the first two.
     """
     tests = DisturbanceTests() if tests is None else tests
+    body = body_geometry(field_uT, attitude, declination_rad)
+    up, mag_heading, gyro_heading = body
     if reference_dip_rad is None:
-        up = geometry.quat_rotate(
-            geometry.quat_conjugate(attitude), jnp.array([0.0, 0.0, 1.0], field_uT.dtype)
-        )
         strength = jnp.linalg.norm(field_uT, axis=-1)
         plausible = mask & (jnp.abs(strength - reference_field_uT) <= tests.magnitude_tol_uT)
         reference_dip_rad = _masked_median(inclination(field_uT, up), plausible)
@@ -286,10 +293,8 @@ def fuse_disturbance_aware(
         nis_rejected=nis_rejected,
         mask=mask,
         tests=tests,
+        body=body,
     )
-    roll, pitch, _ = geometry.quat_to_euler(attitude)
-    mag_heading = magnetic_heading(field_uT, roll, pitch, declination_rad)
-    gyro_heading = geometry.heading_from_quat(attitude)
     track = heading_filter(
         gyro_heading,
         mag_heading,
@@ -363,16 +368,14 @@ def robust_heading(
     mask = jnp.asarray(mask)
 
     field = recording.mag if fit is None else jnp.where(fit.ok, fit.correct(recording.mag), recording.mag)
-    weights = aligning.astype(field.dtype)[:, None] / jnp.sum(aligning).astype(field.dtype)
-    roll0, pitch0 = tilt_from_gravity(jnp.sum(recording.acc * weights, axis=0))
-    heading0 = magnetic_heading(jnp.sum(field * weights, axis=0), roll0, pitch0, declination_rad)
+    initial, heading0 = initial_attitude(recording.acc, field, aligning, declination_rad)
     rate_bias = (
-        jnp.sum(recording.gyr * weights, axis=0)
+        masked_mean(recording.gyr, aligning)
         if gyro_bias == "still" and still.sum() >= 2
         else jnp.zeros(3, recording.gyr.dtype)
     )
     attitude = gyro_attitude(
-        geometry.quat_from_euler(roll0, pitch0, heading0),
+        initial,
         recording.gyr,
         1.0 / fs,
         rate_bias,
@@ -415,7 +418,6 @@ def robust_heading(
     corrected = geometry.quat_multiply(geometry.quat_from_euler(zeros, zeros, correction), attitude)
     return RobustHeading(
         attitude=corrected,
-        heading_rad=track.heading_rad,
         mag_heading_rad=mag_heading,
         gyro_heading_rad=gyro_heading,
         field_uT=field,
