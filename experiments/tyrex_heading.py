@@ -48,7 +48,6 @@ pdrjax[eval]``).
 from __future__ import annotations
 
 import argparse
-import configparser
 import datetime
 import functools
 import json
@@ -62,7 +61,7 @@ import jax
 import numpy as np
 import pandas as pd
 
-from pdrjax.io import TyrexReference, load_tyrex, load_tyrex_magnetometer
+from pdrjax.io import TyrexReference, calibrated_gyro, load_tyrex, load_tyrex_magnetometer, tyrex_start_time
 from pdrjax.magnetics import EllipsoidFit, SphereFit, fit_ellipsoid, fit_sphere
 from pdrjax.pdr import DisturbanceTests, HeadingFilterParams, robust_heading
 from pdrjax.study.mocap_heading import (
@@ -138,11 +137,6 @@ class WalkEvaluation:
 # ------------------------------------------------------------------------------------------ estimators
 
 
-def gyro_calibrated(recording: Recording, reference: TyrexReference) -> np.ndarray:
-    """``(T, 3)`` gyroscope minus Android's drift estimate (the benchmark's gyroscope-calibrated), rad/s."""
-    return np.asarray(recording.gyr) - np.asarray(reference.gyro_drift_rad_s)
-
-
 def _imufusion():
     try:
         import imufusion
@@ -188,7 +182,7 @@ def run_fusion(
 def _fusion_on(recording: Recording, reference: TyrexReference, mag_uT, **settings):
     return run_fusion(
         np.asarray(recording.t),
-        gyro_calibrated(recording, reference),
+        calibrated_gyro(recording, reference),
         np.asarray(recording.acc),
         np.asarray(mag_uT),
         **settings,
@@ -215,7 +209,7 @@ def fusion_rejection(recording: Recording, reference: TyrexReference, context: W
 def gyro_only(recording: Recording, reference: TyrexReference, context: WalkContext):
     """Gyroscope-only, from the capture's attitude at the first scored frame (body to capture world)."""
     return gyro_only_attitude(
-        context.alignment, np.asarray(recording.t), gyro_calibrated(recording, reference)
+        context.alignment, np.asarray(recording.t), calibrated_gyro(recording, reference)
     )
 
 
@@ -229,7 +223,7 @@ REFERENCE_ESTIMATORS: dict[str, Estimator] = {
 
 def _phone_recording(recording: Recording, reference: TyrexReference) -> Recording:
     """The walk with Android's calibrated gyroscope (the benchmark's gyroscope-calibrated stream)."""
-    gyr = jax.numpy.asarray(gyro_calibrated(recording, reference), recording.gyr.dtype)
+    gyr = jax.numpy.asarray(calibrated_gyro(recording, reference), recording.gyr.dtype)
     return eqx.tree_at(lambda r: r.gyr, recording, gyr)
 
 
@@ -288,18 +282,11 @@ def find_calibrations(directories: list[Path]) -> list[Path]:
     )
 
 
-def read_start_time(folder: Path) -> float:
-    """``record.properties`` [Time] StartTime, Unix s."""
-    parser = configparser.ConfigParser()
-    parser.read_string((folder / "record.properties").read_text(errors="replace"))
-    return float(parser.get("Time", "StartTime"))
-
-
 def pick_calibration(start_unix_s: float, calib_dirs: list[Path]) -> tuple[Path, str]:
     """The calibration folder of the same local day (UTC+2), the closest in time; else the closest."""
     if not calib_dirs:
         raise ValueError("pick_calibration: no calib_mag_* folder given")
-    starts = {d: read_start_time(d) for d in calib_dirs}
+    starts = {d: tyrex_start_time(d) for d in calib_dirs}
     day = datetime.datetime.fromtimestamp(start_unix_s, LOCAL_TZ).date()
     same_day = [d for d in calib_dirs if datetime.datetime.fromtimestamp(starts[d], LOCAL_TZ).date() == day]
     pool = same_day or list(calib_dirs)

@@ -20,8 +20,10 @@ from pdrjax.io.streams import detect_phases as detect_phases
 from pdrjax.io.tyrex import TyrexAttitude as TyrexAttitude
 from pdrjax.io.tyrex import TyrexMocap as TyrexMocap
 from pdrjax.io.tyrex import TyrexReference as TyrexReference
+from pdrjax.io.tyrex import calibrated_gyro as calibrated_gyro
 from pdrjax.io.tyrex import load_tyrex as load_tyrex
 from pdrjax.io.tyrex import load_tyrex_magnetometer as load_tyrex_magnetometer
+from pdrjax.io.tyrex import tyrex_start_time as tyrex_start_time
 
 __all__ = [
     "PRESETS",
@@ -36,6 +38,7 @@ __all__ = [
     "TyrexMocap",
     "TyrexReference",
     "build_recording",
+    "calibrated_gyro",
     "detect_phases",
     "load_broad",
     "load_csv",
@@ -43,4 +46,5 @@ __all__ = [
     "load_ipol",
     "load_tyrex",
     "load_tyrex_magnetometer",
+    "tyrex_start_time",
 ]

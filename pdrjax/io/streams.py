@@ -102,9 +102,13 @@ def check_stream(
     return t_ok, values[finite]
 
 
-def resample(t: np.ndarray, values: np.ndarray, grid: np.ndarray) -> np.ndarray:
-    """Linear interpolation of ``values`` ``(N, C)`` at the times ``grid`` (inside ``t``'s span)."""
-    return np.stack([np.interp(grid, t, values[:, c]) for c in range(values.shape[1])], axis=1)
+def resample(t: np.ndarray, values: np.ndarray, grid: np.ndarray, outside: float | None = None) -> np.ndarray:
+    """Linear interpolation of ``values`` ``(N, C)`` at the times ``grid``; outside ``t``'s span the end
+    values are held, or ``outside`` (e.g. NaN) is returned when given."""
+    return np.stack(
+        [np.interp(grid, t, values[:, c], left=outside, right=outside) for c in range(values.shape[1])],
+        axis=1,
+    )
 
 
 @dataclass(frozen=True)

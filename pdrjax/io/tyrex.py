@@ -70,7 +70,15 @@ from pdrjax.io._matfile import load_mat
 from pdrjax.io.streams import Span, build_recording, check_stream, resample
 from pdrjax.types import Recording
 
-__all__ = ["TyrexAttitude", "TyrexMocap", "TyrexReference", "load_tyrex", "load_tyrex_magnetometer"]
+__all__ = [
+    "TyrexAttitude",
+    "TyrexMocap",
+    "TyrexReference",
+    "calibrated_gyro",
+    "load_tyrex",
+    "load_tyrex_magnetometer",
+    "tyrex_start_time",
+]
 
 _ACC = ("accelerometer.txt", 4, "t, specific force x y z (m/s²)")
 _GYR = ("gyroscope.txt", 7, "t, raw rate x y z (rad/s), Android drift x y z (rad/s)")
@@ -407,6 +415,26 @@ def load_tyrex(
         mocap=motion,
     )
     return recording, reference
+
+
+def calibrated_gyro(recording: Recording, reference: TyrexReference) -> np.ndarray:
+    """``(T, 3)`` the walk's gyroscope minus Android's drift estimate, rad/s: the benchmark's
+    ``gyroscope-calibrated`` stream on the recording's clock (``recording.gyr`` is the raw one)."""
+    return np.asarray(recording.gyr) - np.asarray(reference.gyro_drift_rad_s)
+
+
+def tyrex_start_time(directory: str | Path) -> float:
+    """``record.properties`` [Time] StartTime of a Tyrex folder, Unix s (e.g. to pair a walk with the
+    calibration folder of its day).
+
+    Raises:
+        ValueError: no ``record.properties``, or one without a StartTime.
+    """
+    directory = Path(directory)
+    _, start = _read_properties(directory / "record.properties", f"tyrex_start_time: {directory.name}")
+    if start is None:
+        raise ValueError(f"tyrex_start_time: {directory} has no record.properties with a [Time] StartTime")
+    return start
 
 
 def _on_grid(t: np.ndarray, values: np.ndarray, grid: np.ndarray) -> np.ndarray:

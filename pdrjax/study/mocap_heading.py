@@ -48,6 +48,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from pdrjax import geometry
+from pdrjax.io.streams import resample
+from pdrjax.io.tyrex import calibrated_gyro
 from pdrjax.pdr.heading import gyro_attitude
 
 __all__ = [
@@ -244,11 +246,6 @@ def _check_rows(x: np.ndarray, t: np.ndarray, name: str, function: str, width=(3
         )
 
 
-def _interp_columns(t_new: np.ndarray, t: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """``x (N, C)`` linearly interpolated at ``t_new``; NaN outside ``[t[0], t[-1]]``."""
-    return np.stack([np.interp(t_new, t, x[:, c], left=np.nan, right=np.nan) for c in range(x.shape[1])], 1)
-
-
 def _quat_at(t_new: np.ndarray, t: np.ndarray, quat: np.ndarray) -> np.ndarray:
     """Attitudes ``(N, 4)`` at ``t_new`` by slerp between the bracketing samples (held at the ends)."""
     tc = np.clip(t_new, t[0], t[-1])
@@ -387,7 +384,7 @@ def fit_body_alignment(
         ``(X (3, 3), residual_rad_s)``: the least-squares rotation (Kabsch/Wahba) and the RMS of
         ``|ω_phone − X ω_body|``.
     """
-    phone = _interp_columns(_np(t_rates), _np(t_gyro), _np(gyro))
+    phone = resample(_np(t_gyro), _np(gyro), _np(t_rates), outside=np.nan)
     use = np.asarray(ok, bool) & np.isfinite(phone).all(axis=1)
     if use.sum() < 3:
         raise ValueError("fit_body_alignment: fewer than 3 capture rates overlap the gyroscope")
@@ -546,7 +543,7 @@ def align_mocap(
     scored = ~drop & horizontal & (t_frames >= span[0] + warmup_s) & (t_frames <= span[1])
     tilt = float("nan")
     if acc is not None and scored.any():
-        specific = _interp_columns(t_frames[scored], t_gyro, acc)
+        specific = resample(t_gyro, acc, t_frames[scored], outside=np.nan)
         mean_world = np.nanmean(_np(_geo.quat_rotate(quat_ref[scored], specific)), axis=0)
         tilt = float(np.degrees(np.arccos(mean_world[2] / np.linalg.norm(mean_world))))
     return MocapAlignment(
@@ -595,7 +592,7 @@ def align_tyrex(recording, reference, *, warmup_s: float = 5.0, sync: str = "fil
         ]
     return align_mocap(
         t,
-        _np(recording.gyr) - _np(reference.gyro_drift_rad_s),
+        calibrated_gyro(recording, reference),
         mocap.t_s,
         mocap.rotation,
         mocap.tracked,
