@@ -25,17 +25,12 @@ import numpy as np
 import pandas as pd
 
 from pdrjax import geometry
-from pdrjax.pdr import DisturbanceTests, HeadingFilterParams, fit_calibration, robust_heading
-from pdrjax.sim import Scenario, simulate
-from pdrjax.sim.environment import earth_field
+from pdrjax.pdr import fit_calibration, robust_heading
+from pdrjax.pdr.robust_heading import NO_DETECTION
+from pdrjax.sim import Scenario, field_disturbance, simulate
 from pdrjax.sim.sensors import MPU9250
 
 ROOT = Path(__file__).resolve().parent.parent
-NO_DETECTION = {
-    "tests": DisturbanceTests(magnitude_tol_uT=1e9, dip_tol_rad=1e9, heading_rate_tol_rad=1e9, hold_s=0.0),
-    "params": HeadingFilterParams(innovation_gate=1e12),
-    "residual_bias": False,
-}
 
 
 def _rmse_deg(heading, truth_heading, mask) -> float:
@@ -49,16 +44,7 @@ def one_walk(scenario: Scenario, seed: int, gyro_bias: str, truth_deg: float) ->
     options = {"gyro_bias": gyro_bias, "declination_rad": scenario.field_declination_rad}
     robust = robust_heading(recording, fit, **options)
     plain = robust_heading(recording, fit, **options, **NO_DETECTION)
-    earth = np.asarray(
-        earth_field(
-            scenario.field_intensity_uT, scenario.field_inclination_rad, scenario.field_declination_rad
-        )
-    )
-    nav = np.asarray(truth.field_nav_uT)
-    turned = np.abs(
-        np.asarray(geometry.angle_diff(np.arctan2(nav[:, 0], nav[:, 1]), np.arctan2(earth[0], earth[1])))
-    )
-    changed = np.abs(np.linalg.norm(nav, axis=1) - np.linalg.norm(earth))
+    turned, changed = (np.asarray(x) for x in field_disturbance(scenario, truth))
     walk = np.asarray(recording.walk)
     truly = walk & ((np.degrees(turned) > truth_deg) | (changed > 5.0))
     detected = np.asarray(robust.disturbance.disturbed) & walk

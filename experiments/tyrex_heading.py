@@ -63,7 +63,8 @@ import pandas as pd
 
 from pdrjax.io import TyrexReference, calibrated_gyro, load_tyrex, load_tyrex_magnetometer, tyrex_start_time
 from pdrjax.magnetics import EllipsoidFit, SphereFit, fit_ellipsoid, fit_sphere
-from pdrjax.pdr import DisturbanceTests, HeadingFilterParams, robust_heading
+from pdrjax.pdr import robust_heading
+from pdrjax.pdr.robust_heading import NO_DETECTION
 from pdrjax.study.mocap_heading import (
     HeadingScore,
     MocapAlignment,
@@ -240,16 +241,9 @@ def pdrjax_robust(recording: Recording, reference: TyrexReference, context: Walk
     return np.asarray(recording.t), np.asarray(out.attitude)
 
 
-# The same filter fed every sample: no detector, no gate, no residual-bias filter (what detection buys).
-_NO_DETECTION = {
-    "tests": DisturbanceTests(magnitude_tol_uT=1e9, dip_tol_rad=1e9, heading_rate_tol_rad=1e9, hold_s=0.0),
-    "params": HeadingFilterParams(innovation_gate=1e12),
-    "residual_bias": False,
-}
-
 PDRJAX_ESTIMATORS: dict[str, Estimator] = {
     "pdrjax_robust": pdrjax_robust,
-    "pdrjax_no_detection": functools.partial(pdrjax_robust, **_NO_DETECTION),
+    "pdrjax_no_detection": functools.partial(pdrjax_robust, **NO_DETECTION),
 }
 
 

@@ -189,8 +189,7 @@ def test_heading_filter_recovers_without_a_jump_beyond_the_bound():
 
 @pytest.fixture(scope="module")
 def disturbed_walk():
-    from pdrjax.sim import Scenario, simulate
-    from pdrjax.sim.environment import earth_field
+    from pdrjax.sim import Scenario, field_disturbance, simulate
     from pdrjax.sim.routes import rectangle
     from pdrjax.sim.sensors import MPU9250
 
@@ -209,20 +208,14 @@ def disturbed_walk():
         moment_Am2=jnp.array([[0.0, 3000.0, 0.0], [-3000.0, 0.0, 0.0]]),
     )
     recording, truth = simulate(scenario, key=jax.random.PRNGKey(3))
-    earth = earth_field(
-        scenario.field_intensity_uT, scenario.field_inclination_rad, scenario.field_declination_rad
-    )
-    nav = np.asarray(truth.field_nav_uT)
-    turned = np.abs(
-        np.asarray(geometry.angle_diff(np.arctan2(nav[:, 0], nav[:, 1]), np.arctan2(earth[0], earth[1])))
-    )
+    turned, _ = field_disturbance(scenario, truth)
     out = robust_heading(
         recording,
         fit_calibration(recording),
         gyro_bias="none",
         declination_rad=scenario.field_declination_rad,
     )
-    return recording, truth, out, np.degrees(turned)
+    return recording, truth, out, np.degrees(np.asarray(turned))
 
 
 def _rmse_deg(heading, truth, mask):

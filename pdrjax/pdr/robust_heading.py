@@ -52,10 +52,13 @@ from pdrjax.types import Recording
 
 __all__ = [
     "INITIAL_HEADING_STD_RAD",
+    "NO_DETECTION",
     "HeadingFilterParams",
     "HeadingTrack",
     "RobustHeading",
+    "fuse_disturbance_aware",
     "heading_filter",
+    "held_residual_bias",
     "robust_heading",
 ]
 
@@ -80,6 +83,15 @@ class HeadingFilterParams(eqx.Module):
     innovation_gate: Float[ArrayLike, ""] = 9.0  # χ²(1) at 0.9973, a 3σ innovation
     reacquire_s: Float[ArrayLike, ""] = 2.0
     max_correction_rad_s: Float[ArrayLike, ""] = float(np.deg2rad(3.0))
+
+
+NO_DETECTION = {
+    "tests": DisturbanceTests(magnitude_tol_uT=1e9, dip_tol_rad=1e9, heading_rate_tol_rad=1e9, hold_s=0.0),
+    "params": HeadingFilterParams(innovation_gate=1e12),
+    "residual_bias": False,
+}
+"""`robust_heading` options for the same filter updated by every sample: no detector, no innovation gate,
+no residual-bias filter (``robust_heading(recording, fit, **NO_DETECTION)``: what the detection buys)."""
 
 
 class HeadingTrack(eqx.Module):

@@ -11,6 +11,7 @@ from pdrjax.sim.routes import rectangle as rectangle
 from pdrjax.sim.routes import stadium as stadium
 from pdrjax.sim.scenario import MIMU_ERROR_RANGES as MIMU_ERROR_RANGES
 from pdrjax.sim.scenario import Scenario as Scenario
+from pdrjax.sim.scenario import field_disturbance as field_disturbance
 from pdrjax.sim.scenario import simulate as simulate
 from pdrjax.sim.sensors import BMI160 as BMI160
 from pdrjax.sim.sensors import IDEAL as IDEAL
@@ -30,6 +31,7 @@ __all__ = [
     "dipole_field",
     "distort_recording",
     "earth_field",
+    "field_disturbance",
     "figure_eight",
     "out_and_back",
     "polyline",

@@ -32,7 +32,7 @@ from pdrjax.sim.sensors import MPU9250, SensorSpec
 from pdrjax.sim.walker import Gait, imu_signals, smoothstep, walk_trajectory
 from pdrjax.types import Recording, Truth
 
-__all__ = ["MIMU_ERROR_RANGES", "Scenario", "simulate"]
+__all__ = ["MIMU_ERROR_RANGES", "Scenario", "field_disturbance", "simulate"]
 
 
 def _default_sources() -> tuple[Array, Array]:
@@ -335,3 +335,19 @@ def simulate(scenario: Scenario | None = None, *, key: Array) -> tuple[Recording
         lambda x: jnp.asarray(x, jnp.result_type(float)) if isinstance(x, int | float) else x, scenario
     )
     return _simulate_jit(scenario, key)
+
+
+def field_disturbance(scenario: Scenario, truth: Truth) -> tuple[Float[Array, " T"], Float[Array, " T"]]:
+    """Ground truth of the magnetic disturbances of a simulated session, per sample.
+
+    Returns ``(turned_rad, strength_change_uT)``: by how much the dipoles turn the horizontal field away
+    from the Earth's (|angle|, rad; what a magnetic heading suffers) and change its strength (|ΔB|, µT).
+    Score a detector against e.g. ``turned_rad > radians(3)`` or ``strength_change_uT > 5``.
+    """
+    earth = earth_field(
+        scenario.field_intensity_uT, scenario.field_inclination_rad, scenario.field_declination_rad
+    ).astype(truth.field_nav_uT.dtype)
+    nav = truth.field_nav_uT
+    turned = geometry.angle_diff(jnp.arctan2(nav[:, 0], nav[:, 1]), jnp.arctan2(earth[0], earth[1]))
+    strength = jnp.abs(jnp.linalg.norm(nav, axis=-1) - jnp.linalg.norm(earth))
+    return jnp.abs(turned), strength
