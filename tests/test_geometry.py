@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 import scipy.linalg
 import scipy.stats
+from _paths import ROOT
 from scipy.spatial.transform import Rotation
 
 from pdrjax import geometry
@@ -642,7 +643,7 @@ def test_float32_without_x64():
         """
     )
     env = {**os.environ, "JAX_ENABLE_X64": "0", "JAX_PLATFORMS": "cpu"}
-    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    root = str(ROOT)
     env["PYTHONPATH"] = os.pathsep.join(filter(None, [root, env.get("PYTHONPATH")]))
     result = subprocess.run(
         [sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120

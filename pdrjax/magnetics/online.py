@@ -20,10 +20,10 @@ components of ``w`` are then seen through a rotating direction, whereas ``w_z`` 
 constant offset ``2 B_z w_z`` of the squared magnitude: it is estimated, but any error in the reference
 field strength (or a residual scale error of the initial calibration) is absorbed by ``w_z`` alone, and
 while walking straight (no yaw change) only the component along the field is observed at all.
-`tests/test_online.py` measures the posterior standard deviations on a yaw-only motion.
+`tests/magnetics/test_online.py` measures the posterior standard deviations on a yaw-only motion.
 
 Consistency. With the noise model right and a prior σ₀ = 1 µT, the NEES of ŵ over a Monte Carlo of
-drifting biases stays inside its χ² bounds (`tests/test_online.py`). With a wide prior (σ₀ = 5 µT, the
+drifting biases stays inside its χ² bounds (`tests/magnetics/test_online.py`). With a wide prior (σ₀ = 5 µT, the
 default) the filter is overconfident while it converges: the error across the field direction, e_⊥,
 adds ``|e_⊥|²`` (≈ 50 µT², as large as the noise ``2 F σ_m``) to every squared-magnitude measurement of
 the same walk, a persistent error the filter takes for independent noise. Measured over 200 tumbling
@@ -53,7 +53,7 @@ Implementation = Literal["closed_form", "generic"]
 
 DEFAULT_MEASUREMENT_STD_UT = 0.7
 """Magnetometer noise σ_m: the ellipsoid-fit residual RMS of the vendored Nexus 5 calibration recordings
-(0.67–0.70 µT, `tests/test_ellipsoid.py` data)."""
+(0.67–0.70 µT, `tests/magnetics/test_ellipsoid.py` data)."""
 DEFAULT_PROCESS_STD_UT = 0.01
 """Random-walk step σ_ρ per sample: 0.07 µT/√s at 50 Hz, about 0.7 µT over 100 s."""
 DEFAULT_INITIAL_STD_UT = 5.0
@@ -194,7 +194,7 @@ def _closed_form_filter(
     scalars (3 mean, 6 covariance entries) and the samples as three component series, so that under
     ``jax.vmap`` every quantity is a contiguous batch vector and each step is a handful of elementwise
     operations that XLA vectorises: no 3x3 matrix products, no strided access. Results equal
-    `ukf_filter`'s to round-off (`tests/test_online.py`).
+    `ukf_filter`'s to round-off (`tests/magnetics/test_online.py`).
     """
     dtype = samples.dtype
     offsets = scheme.offsets(3, dtype)

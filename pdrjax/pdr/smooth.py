@@ -47,7 +47,7 @@ class Relaxation(eqx.Module):
     """Widths of the sigmoids that replace the pipeline's hard comparisons (0 = the exact comparison).
 
     Each is in the units of the quantity compared. With the defaults, on 60 s simulated walks
-    (`tests/test_smooth.py`), the soft step count is within 0.1 of the hard one, the distance within
+    (`tests/pdr/test_smooth.py`), the soft step count is within 0.1 of the hard one, the distance within
     0.1 % and the end point within 1–1.5 % of the distance: Eq. 33's gates make the hard pipeline itself
     that sensitive to where a step is sampled. Wider widths give smoother losses and larger gaps.
 

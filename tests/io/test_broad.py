@@ -4,15 +4,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from _paths import DATA
 
 from pdrjax.geometry import quat_to_matrix
 from pdrjax.io import load_broad
 
 scipy_io = pytest.importorskip("scipy.io")
 
-TRIAL = (
-    Path(__file__).resolve().parent.parent / "data" / "broad_excerpt" / "01_undisturbed_slow_rotation_A.mat"
-)
+TRIAL = DATA / "broad_excerpt" / "01_undisturbed_slow_rotation_A.mat"
 FS = 2000.0 / 7.0  # 285.714 Hz
 
 

@@ -5,12 +5,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from _paths import ROOT
 
-ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "experiments"))
 
-import evaluate  # noqa: E402
-import fit  # noqa: E402
+import evaluate
+import fit
 
 LOGS = ROOT / "data" / "ipin2023_track3"
 

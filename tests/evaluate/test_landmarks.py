@@ -20,7 +20,7 @@ from pdrjax.study.landmarks import (
 
 @pytest.fixture(scope="module")
 def walk():
-    # The scenario of test_metrics, so the compiled pipeline is shared within a test session.
+    # The scenario of evaluate/test_simulated, so the compiled pipeline is shared within a test session.
     recording, truth = simulate(Scenario(calibration_s=15.0, still_s=5.0, walk_s=60.0), key=jr.PRNGKey(8))
     return recording, truth, run(recording, scheme="gyro_only")
 

@@ -1,7 +1,6 @@
 import subprocess
 import sys
 import textwrap
-from pathlib import Path
 
 import equinox as eqx
 import jax
@@ -11,12 +10,12 @@ import numpy as np
 import pytest
 import scipy.linalg
 import scipy.stats
+from _paths import DATA
 
 from pdrjax.filters.linalg import unpack_symmetric3
 from pdrjax.magnetics import FitResult, fit_ellipsoid, sample_errors, undistort
 from pdrjax.magnetics import ellipsoid as ellipsoid_module
 
-DATA = Path(__file__).resolve().parents[1] / "data"
 FIELD_UT = 50.0
 NOISE_UT = 0.4
 

@@ -287,7 +287,7 @@ def test_pipeline_robust_fusion_reads_the_filter_at_the_steps(disturbed_walk):
 
 def test_detection_vmaps_over_sample_rates():
     # Window and hold lengths follow a traced fs (the pipeline under vmap over walks, as in
-    # pdrjax.study.monte_carlo, whose robust-fusion batch is tested in tests/test_study.py).
+    # pdrjax.study.monte_carlo, whose robust-fusion batch is tested in tests/study/test_study.py).
     _, attitude, field = _turning_body()
     body = _to_body(attitude, field.at[SPAN].multiply(1.25))
 

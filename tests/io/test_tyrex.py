@@ -6,11 +6,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from _paths import DATA
 
 from pdrjax.geometry import quat_to_matrix
 from pdrjax.io import load_tyrex, load_tyrex_magnetometer
 
-DATA = Path(__file__).resolve().parent.parent / "data"
 WALK = DATA / "tyrex_walk_excerpt" / "android" / "Thibaud_Nexus5_NoDist_Texting"
 CALIB = DATA / "tyrex_calib_mag" / "calib_mag_Nexus5_d1"
 

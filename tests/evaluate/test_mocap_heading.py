@@ -2,19 +2,18 @@
 synthetic capture with known answers and on the vendored 15 s Tyrex excerpt."""
 
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
+from _paths import ROOT
 
 from pdrjax import geometry
 from pdrjax.io import load_tyrex
 from pdrjax.study import mocap_heading as mh
 
-ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "experiments"))
 
-import tyrex_heading  # noqa: E402
+import tyrex_heading
 
 WALK = ROOT / "data" / "tyrex_walk_excerpt" / "android" / "Thibaud_Nexus5_NoDist_Texting"
 CALIBS = sorted((ROOT / "data" / "tyrex_calib_mag").glob("calib_mag_*"))

@@ -1,15 +1,15 @@
 """load_ipin on a vendored IPIN 2023 logfile and on malformed copies of it."""
 
 import gzip
-from pathlib import Path
 
 import numpy as np
 import pytest
+from _paths import DATA
 
 from pdrjax.io import load_ipin
 
-DATA = Path(__file__).resolve().parent.parent / "data" / "ipin2023_track3"
-LOG = DATA / "IPIN2023_T3_TrainingTrial01_repetition03.txt.gz"
+IPIN = DATA / "ipin2023_track3"
+LOG = IPIN / "IPIN2023_T3_TrainingTrial01_repetition03.txt.gz"
 
 
 @pytest.fixture(scope="module")
@@ -83,7 +83,7 @@ def test_walk_given_explicitly(tmp_path, lines):
 
 def test_missing_file():
     with pytest.raises(FileNotFoundError, match="does not exist"):
-        load_ipin(DATA / "nope.txt")
+        load_ipin(IPIN / "nope.txt")
 
 
 def test_missing_sensor(tmp_path, lines):

@@ -6,10 +6,11 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from _paths import DATA
 
 from pdrjax.io import XIO_FUSION_COLUMNS, load_csv
 
-XIO = Path(__file__).resolve().parent.parent / "data" / "xio_fusion" / "sensor_data.csv"
+XIO = DATA / "xio_fusion" / "sensor_data.csv"
 G = 9.80665
 
 

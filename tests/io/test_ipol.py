@@ -1,21 +1,20 @@
 """The IPOL lower-back loader and step detection against its hand-labelled heel strikes."""
 
-from pathlib import Path
-
 import numpy as np
 import pytest
+from _paths import DATA
 
 from pdrjax.io import load_ipol
 from pdrjax.pdr import detect_steps, step_scores
 
-DATA = Path(__file__).resolve().parent.parent / "data" / "ipol_gait_lowback"
+IPOL = DATA / "ipol_gait_lowback"
 TRIALS = ["1-1", "11-1", "13-5"]
 
 
 @pytest.mark.parametrize("name", TRIALS)
 def test_trials_load_onto_the_packet_counter_clock(name):
-    recording, reference = load_ipol(DATA / f"{name}_lb.txt")
-    raw = np.loadtxt(DATA / f"{name}_lb.txt", skiprows=2)
+    recording, reference = load_ipol(IPOL / f"{name}_lb.txt")
+    raw = np.loadtxt(IPOL / f"{name}_lb.txt", skiprows=2)
     t = np.asarray(recording.t)
     np.testing.assert_allclose(np.diff(t), 0.01, atol=1e-12)
     np.testing.assert_allclose(t[[0, -1]], raw[[0, -1], 0] / 100.0)
@@ -38,7 +37,7 @@ def test_default_step_detection_matches_the_labelled_heel_strikes():
     # three: 1.000, 0.968, 0.974.
     scores = []
     for name in TRIALS:
-        recording, reference = load_ipol(DATA / f"{name}_lb.txt")
+        recording, reference = load_ipol(IPOL / f"{name}_lb.txt")
         steps = detect_steps(recording.acc, fs=recording.fs)
         times = np.asarray(steps.times)[np.asarray(steps.mask)] + float(recording.t[0])
         scores.append(step_scores(times, reference.heel_strikes_s, window_s=reference.trial_s).f1)
@@ -46,8 +45,8 @@ def test_default_step_detection_matches_the_labelled_heel_strikes():
 
 
 def test_bad_files_raise_clear_errors(tmp_path):
-    source = (DATA / "13-5_lb.txt").read_text().splitlines()
-    meta = (DATA / "13-5.json").read_text()
+    source = (IPOL / "13-5_lb.txt").read_text().splitlines()
+    meta = (IPOL / "13-5.json").read_text()
 
     def write(name, lines, with_meta=True):
         path = tmp_path / f"{name}_lb.txt"

@@ -1,0 +1,6 @@
+"""Paths of the repository the tests read (vendored data, configs, notebooks); never ``../shared``."""
+
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+DATA = ROOT / "data"
