@@ -12,6 +12,7 @@ from pdrjax.magnetics.error_model import non_orthogonality_matrix as non_orthogo
 from pdrjax.magnetics.error_model import sample_errors as sample_errors
 from pdrjax.magnetics.error_model import undistort as undistort
 from pdrjax.magnetics.online import BiasTrack as BiasTrack
+from pdrjax.magnetics.online import ResidualBiasFilter as ResidualBiasFilter
 from pdrjax.magnetics.online import residual_bias_model as residual_bias_model
 from pdrjax.magnetics.online import track_residual_bias as track_residual_bias
 from pdrjax.magnetics.sphere import SphereFit as SphereFit
@@ -24,6 +25,7 @@ __all__ = [
     "ErrorRanges",
     "FitResult",
     "MagneticErrors",
+    "ResidualBiasFilter",
     "SphereFit",
     "distort",
     "fit_ellipsoid",

@@ -42,22 +42,38 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
+from pdrjax._params import number, require
 from pdrjax._platform import is_traced
 from pdrjax.filters import DEFAULT_SCHEME, AdditiveNoiseModel, FilterResult, SigmaPointScheme, ukf_filter
 from pdrjax.filters.linalg import PACKED_COLS, PACKED_ROWS, unpack_symmetric3
 
-__all__ = ["BiasTrack", "residual_bias_model", "track_residual_bias"]
+__all__ = [
+    "DEFAULT_GATE_PROBABILITY",
+    "DEFAULT_INITIAL_STD_UT",
+    "DEFAULT_MEASUREMENT_STD_UT",
+    "DEFAULT_PROCESS_STD_UT",
+    "BiasTrack",
+    "ResidualBiasFilter",
+    "residual_bias_model",
+    "track_residual_bias",
+]
 
 Residual = Literal["squared", "magnitude"]
 Implementation = Literal["closed_form", "generic"]
 
 DEFAULT_MEASUREMENT_STD_UT = 0.7
-"""Magnetometer noise σ_m: the ellipsoid-fit residual RMS of the vendored Nexus 5 calibration recordings
-(0.67–0.70 µT, `tests/magnetics/test_ellipsoid.py` data)."""
-DEFAULT_PROCESS_STD_UT = 0.01
-"""Random-walk step σ_ρ per sample: 0.07 µT/√s at 50 Hz, about 0.7 µT over 100 s."""
+"""Magnetometer noise σ_m plus modelling error: the ellipsoid-fit residual RMS of the vendored Nexus 5
+calibration recordings (0.67–0.70 µT, `tests/magnetics/test_ellipsoid.py` data) and the simulated
+MPU-9250's 0.6 µT."""
+DEFAULT_PROCESS_STD_UT = 0.04
+"""Random-walk step σ_ρ per sample. The simulator's default environment drifts as a Gauss–Markov
+process of stationary σ = 2 µT and correlation time 60 s, i.e. by ``σ √(2Δt/τ)`` ≈ 0.037 µT per 100 Hz
+sample. On 50 simulated walks (seed 1000), 0.01 / 0.03 / 0.04 / 0.1 µT gave online closed-loop medians
+of 0.84 / 0.76 / 0.69 / 1.35 %. For a drift rate ``r`` in µT/√s at ``fs`` Hz use ``r / sqrt(fs)``."""
 DEFAULT_INITIAL_STD_UT = 5.0
 """Prior σ of each bias component: a residual of a few µT after the initial calibration."""
+DEFAULT_GATE_PROBABILITY = 0.999
+"""χ²(1) probability of the innovation gate where the filter is held under disturbances (3.3σ)."""
 
 
 def _squared_magnitude(bias: Array, field: Array) -> Array:
@@ -435,3 +451,50 @@ def track_residual_bias(
         redraw=redraw,
         implementation=implementation,
     )
+
+
+class ResidualBiasFilter(eqx.Module):
+    """The residual-bias UKF's settings as a pipeline stage: one home of their defaults (this module's
+    ``DEFAULT_*`` constants, which `track_residual_bias` reads too).
+
+    Attributes:
+        process_std_uT: random-walk step σ_ρ per sample, µT (`DEFAULT_PROCESS_STD_UT`).
+        measurement_std_uT: magnetometer noise σ_m, µT (`DEFAULT_MEASUREMENT_STD_UT`).
+        initial_std_uT: prior σ of each component, µT (`DEFAULT_INITIAL_STD_UT`).
+        gate_probability: χ²(1) probability of the innovation gate used where the filter is *held*
+            under magnetic disturbances (`pdrjax.pdr.Robust`); the paper's online scheme (Eq. 33)
+            learns from every walking sample (static).
+    """
+
+    process_std_uT: Float[Array, ""] = number(DEFAULT_PROCESS_STD_UT)
+    measurement_std_uT: Float[Array, ""] = number(DEFAULT_MEASUREMENT_STD_UT)
+    initial_std_uT: Float[Array, ""] = number(DEFAULT_INITIAL_STD_UT)
+    gate_probability: float = eqx.field(default=DEFAULT_GATE_PROBABILITY, static=True)
+
+    def __check_init__(self):
+        require(self, "process_std_uT", lambda v: v > 0, "positive (µT per sample)")
+        require(self, "measurement_std_uT", lambda v: v > 0, "positive (µT)")
+        require(self, "initial_std_uT", lambda v: v > 0, "positive (µT)")
+        if not 0.0 < self.gate_probability < 1.0:
+            raise ValueError(
+                f"ResidualBiasFilter: gate_probability must lie in (0, 1), got {self.gate_probability}"
+            )
+
+    def track(
+        self,
+        corrected_mag: Float[ArrayLike, "T 3"],
+        *,
+        reference_field_uT: Float[ArrayLike, ""],
+        mask: Bool[ArrayLike, " T"] | None = None,
+        gated: bool = False,
+    ) -> BiasTrack:
+        """`track_residual_bias` with these settings (and the innovation gate if ``gated``)."""
+        return track_residual_bias(
+            corrected_mag,
+            reference_field=reference_field_uT,
+            process_std_uT=self.process_std_uT,
+            measurement_std_uT=self.measurement_std_uT,
+            initial_std_uT=self.initial_std_uT,
+            mask=mask,
+            gate_probability=self.gate_probability if gated else None,
+        )

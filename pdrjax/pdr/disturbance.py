@@ -32,6 +32,7 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
 from pdrjax import geometry
+from pdrjax._params import number, require
 from pdrjax.pdr.heading import magnetic_heading
 
 __all__ = ["REASONS", "Disturbance", "DisturbanceTests", "body_geometry", "detect_disturbance", "inclination"]
@@ -51,11 +52,16 @@ class DisturbanceTests(eqx.Module):
     (4° flagged 9 % of the clean walk; chosen on those two development walks, not held out).
     """
 
-    magnitude_tol_uT: Float[ArrayLike, ""] = 5.0
-    dip_tol_rad: Float[ArrayLike, ""] = float(np.deg2rad(8.0))
-    heading_rate_tol_rad: Float[ArrayLike, ""] = float(np.deg2rad(5.0))
-    window_s: Float[ArrayLike, ""] = 1.0
-    hold_s: Float[ArrayLike, ""] = 1.0
+    magnitude_tol_uT: Float[Array, ""] = number(5.0)
+    dip_tol_rad: Float[Array, ""] = number(float(np.deg2rad(8.0)))
+    heading_rate_tol_rad: Float[Array, ""] = number(float(np.deg2rad(5.0)))
+    window_s: Float[Array, ""] = number(1.0)
+    hold_s: Float[Array, ""] = number(1.0)
+
+    def __check_init__(self):
+        for name in ("magnitude_tol_uT", "dip_tol_rad", "heading_rate_tol_rad", "window_s"):
+            require(self, name, lambda v: v > 0, "positive")
+        require(self, "hold_s", lambda v: v >= 0, "≥ 0 s")
 
 
 class Disturbance(eqx.Module):

@@ -1,29 +1,95 @@
-"""Heading fusion of gyro and magnetometer per step (paper Eq. 33), with wrap-aware angle differences."""
+"""Heading fusion strategies: how a step's heading comes from the gyro and the magnetometer.
+
+A strategy is a Module with one `HeadingFusion.update` rule, applied per detected step by the exact
+pipeline (`fuse_at_steps`) and per sample, weighted by how much of a step the sample is, by the relaxed
+one (`pdrjax.pdr.run_smooth`):
+
+- `Eq33` (default): the paper's per-step rule, exactly as written;
+- `GyroOnly`, `MagOnly`: one source alone (the references of the schemes ``gyro_only`` / ``mag_only``);
+- `pdrjax.pdr.Robust`: the disturbance-aware per-sample filter of `pdrjax.pdr.robust_heading`, read at
+  the steps (beyond the paper).
+
+A strategy may precompute per-sample quantities (`HeadingFusion.context`) and decide how the online
+scheme's residual-bias filter runs (`HeadingFusion.track_bias`).
+"""
 
 from __future__ import annotations
 
+import abc
+from typing import ClassVar
+
+import equinox as eqx
 import jax
 import jax.numpy as jnp
-from jaxtyping import Array, ArrayLike, Bool, Float
+from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
+from pdrjax._params import number, require
+from pdrjax._platform import is_traced
 from pdrjax.geometry import angle_diff, wrap_angle
+from pdrjax.magnetics import ResidualBiasFilter
+from pdrjax.pdr.relaxation import gate
 
-__all__ = ["fuse_heading"]
+__all__ = ["Eq33", "FusionInputs", "GyroOnly", "HeadingFusion", "MagOnly", "fuse_at_steps"]
 
 
-def fuse_heading(
-    gyro_heading: Float[Array, " S"],
-    mag_heading: Float[Array, " S"],
-    mask: Bool[Array, " S"],
-    initial_heading: Float[ArrayLike, ""],
-    initial_gyro_heading: Float[ArrayLike, ""],
-    initial_mag_heading: Float[ArrayLike, ""],
-    *,
-    alpha: Float[ArrayLike, ""],
-    beta: Float[ArrayLike, ""],
-    lam: Float[ArrayLike, ""],
-) -> tuple[Float[Array, " S"], Bool[Array, " S"]]:
-    """Fuse per-step gyro and magnetic headings as the paper's Eq. 33 writes it.
+class FusionInputs(eqx.Module):
+    """What a strategy may look at before the steps (per sample, ``(T, …)``)."""
+
+    field_uT: Float[Array, "T 3"]
+    attitude: Float[Array, "T 4"]
+    fs: Float[ArrayLike, ""]
+    walk: Bool[Array, " T"]
+    initial_heading: Float[Array, ""]
+    reference_field_uT: Float[Array, ""]
+    nis_rejected: Bool[Array, " T"] | None
+    declination_rad: Float[ArrayLike, ""]
+
+
+class HeadingFusion(eqx.Module):
+    """A heading fusion strategy (see the module docstring)."""
+
+    name: ClassVar[str]
+
+    def track_bias(
+        self, field_uT: Array, reference_field_uT: Array, walk: Array, bias_filter: ResidualBiasFilter
+    ) -> tuple[Array, Array | None]:
+        """The online scheme's field after the residual-bias filter, and the samples its gate rejected
+        (None: no gate). Default: the paper's filter, learning from every walking sample."""
+        track = bias_filter.track(field_uT, reference_field_uT=reference_field_uT, mask=walk)
+        return track.corrected_uT, None
+
+    def context(self, inputs: FusionInputs):
+        """Per-sample quantities `update` reads (default: none)."""
+        del inputs
+        return None
+
+    @abc.abstractmethod
+    def update(
+        self,
+        context,
+        heading: Array,
+        gyro_heading: Array,
+        gyro_change: Array,
+        mag_heading: Array,
+        mag_change: Array,
+        index: Array,
+        *,
+        relaxed: bool,
+    ) -> tuple[Array, Array]:
+        """One step: the new heading and how far the magnetometer was trusted (0–1).
+
+        Args:
+            context: `context`'s output.
+            heading: the fused heading at the previous step, rad.
+            gyro_heading, mag_heading: the gyro attitude's and the magnetic heading at this step, rad.
+            gyro_change, mag_change: their wrapped changes since the previous step, rad.
+            index: the step's sample index.
+            relaxed: use the strategy's relaxation widths (else the exact decisions).
+        """
+
+
+class Eq33(HeadingFusion):
+    """The paper's Eq. 33 per step, with wrap-aware angle differences.
 
     With ``Δψ_g`` the gyro heading change since the previous step and ``ψ_g,k = ψ_{k−1} + Δψ_g``:
 
@@ -31,41 +97,101 @@ def fuse_heading(
     - ``ψ_k = ψ_{k−1} + Δψ_g`` otherwise. The paper leaves "first test passes, second fails" unstated;
       it falls back to the gyro here too (a magnetic heading far from the current one is not trusted).
 
-    Differences are wrap-aware (`pdrjax.geometry.angle_diff`); the weighted sum is taken on the circle,
-    ``ψ_g,k + β/(α+β)·(ψ_m,k − ψ_g,k)`` wrapped, which equals the written form when α + β = 1.
-    The gate compares magnitudes (the written ``≤ Δψ_g`` fails for every left turn otherwise).
+    The weighted sum is taken on the circle, ``ψ_g,k + β/(α+β)·(ψ_m,k − ψ_g,k)`` wrapped, which equals
+    the written form when α + β = 1. The gate compares magnitudes (the written ``≤ Δψ_g`` fails for
+    every left turn otherwise). α, β, λ are not given by the paper.
+
+    Attributes:
+        alpha, beta: the weights α (gyro) and β (magnetometer), ≥ 0 and not both 0.
+        lam: the threshold λ, rad.
+        angle_width_rad: the width of both gates' sigmoids in the relaxed pipeline, rad.
+    """
+
+    alpha: Float[Array, ""] = number(0.8)
+    beta: Float[Array, ""] = number(0.2)
+    lam: Float[Array, ""] = number(0.35)
+    angle_width_rad: Float[Array, ""] = number(0.005)
+    name: ClassVar[str] = "eq33"
+
+    def __check_init__(self):
+        require(self, "alpha", lambda v: v >= 0, "≥ 0")
+        require(self, "beta", lambda v: v >= 0, "≥ 0")
+        if not is_traced(self.alpha, self.beta) and not float(self.alpha) + float(self.beta) > 0:
+            raise ValueError("Eq33: alpha and beta must not both be 0")
+        require(self, "lam", lambda v: v >= 0, "≥ 0 rad")
+        require(self, "angle_width_rad", lambda v: v >= 0, "≥ 0 (0 is the exact test)")
+
+    def update(self, context, heading, gyro_heading, gyro_change, mag_heading, mag_change, index, *, relaxed):
+        del context, gyro_heading, index
+        dtype = heading.dtype
+        width = self.angle_width_rad if relaxed else 0.0
+        weight = jnp.asarray(self.beta, dtype) / (
+            jnp.asarray(self.alpha, dtype) + jnp.asarray(self.beta, dtype)
+        )
+        predicted = heading + gyro_change
+        consistent = gate(jnp.abs(gyro_change) - jnp.abs(mag_change), width, inclusive=True) * gate(
+            self.lam - jnp.abs(angle_diff(mag_heading, heading)), width
+        )
+        return wrap_angle(predicted + consistent * weight * angle_diff(mag_heading, predicted)), consistent
+
+
+class GyroOnly(HeadingFusion):
+    """The gyro attitude's own heading (the ``gyro_only`` reference scheme)."""
+
+    name: ClassVar[str] = "gyro_only"
+
+    def update(self, context, heading, gyro_heading, gyro_change, mag_heading, mag_change, index, *, relaxed):
+        return gyro_heading, jnp.zeros_like(heading)
+
+
+class MagOnly(HeadingFusion):
+    """The tilt-compensated magnetic heading alone (the ``mag_only`` reference scheme)."""
+
+    name: ClassVar[str] = "mag_only"
+
+    def update(self, context, heading, gyro_heading, gyro_change, mag_heading, mag_change, index, *, relaxed):
+        return mag_heading, jnp.ones_like(heading)
+
+
+def fuse_at_steps(
+    fusion: HeadingFusion,
+    context,
+    gyro_heading: Float[Array, " S"],
+    mag_heading: Float[Array, " S"],
+    index: Int[Array, " S"],
+    mask: Bool[Array, " S"],
+    initial_heading: Float[ArrayLike, ""],
+    initial_gyro_heading: Float[ArrayLike, ""],
+    initial_mag_heading: Float[ArrayLike, ""],
+) -> tuple[Float[Array, " S"], Bool[Array, " S"]]:
+    """Apply ``fusion.update`` (exact decisions) step by step.
 
     Args:
-        gyro_heading, mag_heading: ``(S,)`` headings at the steps, rad.
-        mask: ``(S,)`` real steps.
+        gyro_heading, mag_heading: ``(S,)`` headings at the steps, rad; index: their sample indices.
+        mask: ``(S,)`` real steps (padding keeps the heading).
         initial_heading: the fused heading at the start of the walk, rad.
         initial_gyro_heading, initial_mag_heading: the gyro and magnetic headings there, rad.
-        alpha, beta: the weights α, β; lam: the threshold λ, rad.
 
     Returns:
-        ``(heading (S,), fused (S,))``: the heading after each step and whether Eq. 33's first case
-        applied.
+        ``(heading (S,), fused (S,))``: the heading after each step and whether the magnetometer was
+        trusted there.
     """
     dtype = gyro_heading.dtype
     # The first step's changes are measured from the start of the walk.
     start_gyro = jnp.reshape(jnp.asarray(initial_gyro_heading, dtype), (1,))
     start_mag = jnp.reshape(jnp.asarray(initial_mag_heading, dtype), (1,))
-    previous_gyro = jnp.concatenate([start_gyro, gyro_heading[:-1]])
-    previous_mag = jnp.concatenate([start_mag, mag_heading[:-1]])
-    delta_gyro = angle_diff(gyro_heading, previous_gyro)
-    delta_mag = angle_diff(mag_heading, previous_mag)
-    weight = jnp.asarray(beta, dtype) / (jnp.asarray(alpha, dtype) + jnp.asarray(beta, dtype))
+    gyro_change = angle_diff(gyro_heading, jnp.concatenate([start_gyro, gyro_heading[:-1]]))
+    mag_change = angle_diff(mag_heading, jnp.concatenate([start_mag, mag_heading[:-1]]))
 
     def step(heading, inputs):
-        d_gyro, d_mag, psi_m, valid = inputs
-        predicted = heading + d_gyro
-        consistent = (jnp.abs(d_mag) <= jnp.abs(d_gyro)) & (jnp.abs(angle_diff(psi_m, heading)) < lam)
-        fused = wrap_angle(predicted + weight * angle_diff(psi_m, predicted))
-        new = jnp.where(consistent, fused, wrap_angle(predicted))
+        psi_g, d_gyro, psi_m, d_mag, k, valid = inputs
+        new, trusted = fusion.update(context, heading, psi_g, d_gyro, psi_m, d_mag, k, relaxed=False)
         new = jnp.where(valid, new, heading)
-        return new, (new, consistent & valid)
+        return new, (new, (trusted > 0) & valid)
 
     _, (heading, fused) = jax.lax.scan(
-        step, jnp.asarray(initial_heading, dtype), (delta_gyro, delta_mag, mag_heading, mask)
+        step,
+        jnp.asarray(initial_heading, dtype),
+        (gyro_heading, gyro_change, mag_heading, mag_change, index, mask),
     )
     return heading, fused

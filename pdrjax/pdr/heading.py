@@ -10,13 +10,29 @@ This is the standard tilt compensation the paper's Eq. 28–30 write with loose 
 
 from __future__ import annotations
 
+import abc
+from typing import ClassVar
+
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
 from pdrjax import geometry
+from pdrjax._params import number, require
 
-__all__ = ["gyro_attitude", "initial_attitude", "magnetic_heading", "masked_mean", "tilt_from_gravity"]
+__all__ = [
+    "GYRO_BIAS_SOURCES",
+    "Alignment",
+    "FactoryCalibrated",
+    "GyroBiasSource",
+    "StillPhaseMean",
+    "gyro_attitude",
+    "initial_attitude",
+    "magnetic_heading",
+    "masked_mean",
+    "tilt_from_gravity",
+]
 
 
 def masked_mean(x: Float[Array, "T C"], mask: Bool[Array, " T"]) -> Float[Array, " C"]:
@@ -102,3 +118,99 @@ def gyro_attitude(
     steps = jnp.arange(gyr.shape[0], dtype=start.dtype)
     _, attitude = jax.lax.scan(step, initial, (gyr, acc, steps))
     return attitude
+
+
+class GyroBiasSource(eqx.Module):
+    """Where the gyro bias subtracted before integration comes from."""
+
+    name: ClassVar[str]
+
+    @abc.abstractmethod
+    def estimate(self, gyr: Float[Array, "T 3"], still: Bool[Array, " T"]) -> Float[Array, "3"]:
+        """The bias, rad/s, from the rates and the still samples before the walk (possibly none)."""
+
+
+class StillPhaseMean(GyroBiasSource):
+    """The mean rate of the still phase (the paper's choice, right for a sensor at rest on a table);
+    zero when there is no still phase of at least two samples."""
+
+    name: ClassVar[str] = "still"
+
+    def estimate(self, gyr, still):
+        return jnp.where(jnp.sum(still) >= 2, masked_mean(gyr, still), 0.0)
+
+
+class FactoryCalibrated(GyroBiasSource):
+    """None: the gyroscope is trusted as delivered. Right for phones, whose driver removes the bias
+    (Android's TYPE_GYROSCOPE) and whose "still" phase is a hand that slowly turns: on the IPIN logs
+    that turn is 5–10 mrad/s and, subtracted as a bias, would add 0.3–0.6°/s of drift."""
+
+    name: ClassVar[str] = "none"
+
+    def estimate(self, gyr, still):
+        return jnp.zeros(gyr.shape[-1:], gyr.dtype)
+
+
+GYRO_BIAS_SOURCES: dict[str, type[GyroBiasSource]] = {c.name: c for c in (StillPhaseMean, FactoryCalibrated)}
+"""The sources by name (configuration: ``pdr.alignment.gyro_bias``)."""
+
+
+class Alignment(eqx.Module):
+    """Initial alignment and attitude propagation: the one function (`align`) both the pipeline and the
+    robust heading use, with one set of defaults (the paper's).
+
+    Attributes:
+        gyro_bias: a `GyroBiasSource` (default `StillPhaseMean`, the paper's).
+        tilt_gain: gravity-aided roll/pitch correction of `gyro_attitude`, rad/s per unit of tilt
+            error; 0, the paper's, is pure gyro propagation.
+        declination_rad: magnetic declination added to every magnetic heading (east positive), rad.
+        fallback_s: without a still phase of at least two samples before the start, the initial tilt
+            and heading are the means over the first ``fallback_s`` seconds from the start (static).
+    """
+
+    gyro_bias: GyroBiasSource = eqx.field(default_factory=StillPhaseMean)
+    tilt_gain: Float[Array, ""] = number(0.0)
+    declination_rad: Float[Array, ""] = number(0.0)
+    fallback_s: float = eqx.field(default=0.5, static=True)
+
+    def __check_init__(self):
+        if not isinstance(self.gyro_bias, GyroBiasSource):
+            raise TypeError(
+                f"Alignment: gyro_bias must be a GyroBiasSource (one of {sorted(GYRO_BIAS_SOURCES)}: "
+                f"{', '.join(c.__name__ for c in GYRO_BIAS_SOURCES.values())}), got {self.gyro_bias!r}"
+            )
+        require(self, "tilt_gain", lambda v: v >= 0, "≥ 0 (rad/s)")
+        if not self.fallback_s > 0:
+            raise ValueError(f"Alignment: fallback_s must be positive, got {self.fallback_s}")
+
+    def align(
+        self,
+        acc: Float[Array, "T 3"],
+        gyr: Float[Array, "T 3"],
+        field_body: Float[Array, "T 3"],
+        fs: Float[ArrayLike, ""],
+        still: Bool[Array, " T"],
+        start: Int[ArrayLike, ""],
+    ) -> tuple[Float[Array, "T 4"], Float[Array, ""]]:
+        """The attitude ``(T, 4)`` propagated from ``start`` and the initial heading (rad).
+
+        Roll, pitch and heading at ``start`` from the still samples before it (`initial_attitude`), or,
+        with fewer than two, from the first ``fallback_s`` seconds from it; the gyro bias from
+        ``gyro_bias``; then `gyro_attitude` with ``tilt_gain``.
+        """
+        index = jnp.arange(still.shape[0])
+        still = still & (index < start)
+        samples = jnp.maximum(2, jnp.round(self.fallback_s * jnp.asarray(fs))).astype(index.dtype)
+        window = (index >= start) & (index < start + samples)
+        aligning = jnp.where(jnp.sum(still) >= 2, still, window)
+        initial, heading0 = initial_attitude(acc, field_body, aligning, self.declination_rad)
+        attitude = gyro_attitude(
+            initial,
+            gyr,
+            1.0 / fs,
+            self.gyro_bias.estimate(gyr, still),
+            start_index=start,
+            acc=acc,
+            tilt_gain=self.tilt_gain,
+        )
+        return attitude, heading0

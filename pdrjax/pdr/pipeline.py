@@ -1,18 +1,29 @@
-"""The PDR pipeline and the paper's three schemes (hard decisions; `pdrjax.pdr.run_smooth` relaxes them).
+"""The PDR pipeline and the paper's three schemes, in two decision modes over one parameter tree.
 
-``run(recording, params, scheme)``:
+``run(recording, params, scheme)`` (exact, for evaluation) and ``run_smooth`` (relaxed, for fitting)
+consume the same `PdrParams`, a tree of stage Modules, each with its parameters, its single defaults, its
+checks and its hard and relaxed form side by side:
 
-1. still phase → gyro bias (mean rate) and initial roll/pitch (mean specific force);
+1. `Alignment`: still phase → gyro bias (``gyro_bias``) and initial roll/pitch (mean specific force);
 2. magnetometer per scheme: ``uncalibrated`` (raw readings), ``initial`` (ellipsoid fit on the
-   calibration phase, Eq. 10), ``online`` (initial + residual-bias UKF during the walk, Eq. 11–24);
-   ``gyro_only`` and ``mag_only`` as references;
+   calibration phase, Eq. 10), ``online`` (initial + residual-bias UKF during the walk, Eq. 11–24,
+   `pdrjax.magnetics.ResidualBiasFilter`); ``gyro_only`` and ``mag_only`` as references;
 3. initial heading: tilt-compensated magnetic heading of the mean still-phase field (Eq. 28–30);
-4. gyro attitude by quaternion propagation (Eq. 31–32) from that initial attitude;
-5. steps (Eq. 26) and their lengths (Eq. 27); per step the gyro heading and the magnetic heading (tilt
-   compensated with the gyro's roll and pitch), fused by Eq. 33 (or one of them alone); with
-   ``fusion="robust"`` instead, the disturbance-aware per-sample heading of `pdrjax.pdr.robust_heading`
-   (detection, held residual-bias filter, gyro heading-rate bias) read at the steps;
+4. gyro attitude by quaternion propagation (Eq. 31–32) from that initial attitude (`Alignment.align`);
+5. steps (Eq. 26, `StepDetection`) and their lengths (Eq. 27, a `StepLength`: `Power`, `Kim`,
+   `Constant`); per step the gyro heading and the magnetic heading (tilt compensated with the gyro's
+   roll and pitch), fused by a `HeadingFusion` strategy: `Eq33` (the paper's, default) or `Robust`
+   (detection, held residual-bias filter, gyro heading-rate bias, read at the steps);
 6. dead reckoning (Eq. 34) from the origin.
+
+The relaxed mode works per *sample* instead of per detected step: every sample k is a step of weight
+``w_k ∈ [0, 1]`` (`StepDetection.candidates`, then a budget of one step per T_th: ``w_k = min(c_k,
+clip(1 − M_k, 0, 1))`` with ``M_k`` the step mass of the previous ``interval_window`` samples within
+T_th); its length uses the running minimum since the last step (restarted by step mass older than T_th)
+and the running mean; the heading update is the fusion's own rule against the state at the last step,
+with its gates relaxed; position, distance and the last-step state move by ``w_k`` of a full step.
+With every width 0 (`PdrParams.hardened`) each gate is the exact comparison and `run_smooth` equals
+`run` (the tests check this); positive widths trade that exactness for gradients.
 """
 
 from __future__ import annotations
@@ -20,19 +31,20 @@ from __future__ import annotations
 from typing import Literal
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, ArrayLike, Bool, Float
+from jaxtyping import Array, Bool, Float
 
 from pdrjax import geometry
 from pdrjax._platform import is_traced
-from pdrjax.magnetics import NUM_PARAMETERS, EllipsoidFit, fit_ellipsoid, track_residual_bias
-from pdrjax.pdr.disturbance import DisturbanceTests
-from pdrjax.pdr.fusion import fuse_heading
-from pdrjax.pdr.heading import gyro_attitude, initial_attitude, magnetic_heading, masked_mean
-from pdrjax.pdr.robust_heading import HeadingFilterParams, fuse_disturbance_aware, held_residual_bias
-from pdrjax.pdr.step_length import StepModel, step_lengths
-from pdrjax.pdr.steps import Steps, detect_steps
+from pdrjax.geometry import angle_diff, wrap_angle
+from pdrjax.magnetics import NUM_PARAMETERS, EllipsoidFit, ResidualBiasFilter, fit_ellipsoid
+from pdrjax.pdr.fusion import Eq33, FusionInputs, GyroOnly, HeadingFusion, MagOnly, fuse_at_steps
+from pdrjax.pdr.heading import Alignment, magnetic_heading
+from pdrjax.pdr.robust_heading import Robust
+from pdrjax.pdr.step_length import Power, StepLength
+from pdrjax.pdr.steps import StepDetection, Steps
 from pdrjax.pdr.trajectory import closed_loop_error_percent, dead_reckon
 from pdrjax.types import Recording
 
@@ -41,50 +53,61 @@ __all__ = [
     "SCHEMES",
     "PdrParams",
     "PdrResult",
+    "SmoothPdrResult",
     "calibration_samples",
     "fit_calibration",
     "run",
     "run_schemes",
+    "run_smooth",
 ]
 
 Scheme = Literal["uncalibrated", "initial", "online", "gyro_only", "mag_only"]
-# Where the gyro bias comes from: the mean rate of the still phase, or nowhere (the gyroscope is
-# calibrated already, as Android's TYPE_GYROSCOPE is, and the "still" phase is a hand that drifts).
-GyroBias = Literal["still", "none"]
-GYRO_BIAS = ("still", "none")
 SCHEMES = ("uncalibrated", "initial", "online", "gyro_only", "mag_only")
-# How the magnetometer schemes combine gyro and magnetic heading: the paper's Eq. 33 per step, or the
-# disturbance-aware filter of `pdrjax.pdr.robust_heading` per sample (beyond the paper).
-Fusion = Literal["eq33", "robust"]
-FUSIONS = ("eq33", "robust")
+PAPER_SCHEMES = ("uncalibrated", "initial", "online")
+"""The paper's three schemes, in its order (Table 1)."""
+FUSIONS: dict[str, type[HeadingFusion]] = {f.name: f for f in (Eq33, Robust)}
+"""The heading fusion strategies by name (configuration: ``pdr.fusion.rule``)."""
+# The reference schemes replace the fusion by one heading source.
+_SCHEME_FUSION = {"gyro_only": GyroOnly(), "mag_only": MagOnly()}
 
 
 class PdrParams(eqx.Module):
-    """Continuous parameters of the pipeline (all traced).
+    """Every parameter and strategy of the pipeline: one stage Module each (all numbers traced).
 
-    ``tau`` = 0.28 makes the simulator's default gait (0.7 m steps, 3.2 m/s² vertical swing amplitude)
-    come out right with p = ½; fit it to your recordings. α, β, λ are not given by the paper.
-    ``tilt_gain`` (rad/s per unit of tilt error) turns on the gravity-aided roll/pitch correction of
-    `gyro_attitude`; 0, the paper preset, is pure gyro propagation.
+    Attributes:
+        steps: `StepDetection` (Eq. 26: A_th, T_th, filter, relaxation widths).
+        length: a `StepLength` model (default `Power`, Eq. 27: τ, p).
+        fusion: a `HeadingFusion` strategy (default `Eq33`: α, β, λ; or `Robust`).
+        bias_filter: `pdrjax.magnetics.ResidualBiasFilter` (the online scheme's UKF noises).
+        alignment: `Alignment` (gyro-bias source, tilt gain, declination).
 
-    The bias filter's noises match the simulator's default environment: a Gauss–Markov drift of
-    stationary σ = 2 µT and correlation time τ = 60 s moves by ``σ √(2Δt/τ)`` ≈ 0.037 µT per 100 Hz
-    sample (``bias_process_std_uT`` 0.04), and the measurement noise is the magnetometer's 0.6 µT plus
-    modelling error (0.7). On 50 simulated walks, 0.01 / 0.03 / 0.04 / 0.1 µT gave online medians of
-    0.84 / 0.76 / 0.69 / 1.35 % (seed 1000).
+    A parameter is named by its path, e.g. ``"fusion.alpha"`` or ``"length.tau"``, in sweeps, fits and
+    results tables (`pdrjax._params.set_paths`).
     """
 
-    tau: Float[ArrayLike, ""] = 0.28
-    exponent: Float[ArrayLike, ""] = 0.5
-    alpha: Float[ArrayLike, ""] = 0.8
-    beta: Float[ArrayLike, ""] = 0.2
-    lam: Float[ArrayLike, ""] = 0.35
-    threshold_mps2: Float[ArrayLike, ""] = 0.2
-    min_interval_s: Float[ArrayLike, ""] = 0.35
-    declination_rad: Float[ArrayLike, ""] = 0.0
-    bias_process_std_uT: Float[ArrayLike, ""] = 0.04
-    bias_measurement_std_uT: Float[ArrayLike, ""] = 0.7
-    tilt_gain: Float[ArrayLike, ""] = 0.0
+    steps: StepDetection = eqx.field(default_factory=StepDetection)
+    length: StepLength = eqx.field(default_factory=Power)
+    fusion: HeadingFusion = eqx.field(default_factory=Eq33)
+    bias_filter: ResidualBiasFilter = eqx.field(default_factory=ResidualBiasFilter)
+    alignment: Alignment = eqx.field(default_factory=Alignment)
+
+    def __check_init__(self):
+        for name, kind in (
+            ("steps", StepDetection),
+            ("length", StepLength),
+            ("fusion", HeadingFusion),
+            ("bias_filter", ResidualBiasFilter),
+            ("alignment", Alignment),
+        ):
+            if not isinstance(getattr(self, name), kind):
+                raise TypeError(f"PdrParams: {name} must be a {kind.__name__}, got {getattr(self, name)!r}")
+
+    def hardened(self) -> PdrParams:
+        """Every relaxation width 0: `run_smooth` then reproduces `run`."""
+        params = eqx.tree_at(lambda p: p.steps, self, self.steps.hardened())
+        if isinstance(params.fusion, Eq33):
+            params = eqx.tree_at(lambda p: p.fusion.angle_width_rad, params, jnp.zeros(()))
+        return params
 
 
 class PdrResult(eqx.Module):
@@ -105,6 +128,28 @@ class PdrResult(eqx.Module):
     lengths_m: Float[Array, " S"]
     steps: Steps
     fused: Bool[Array, " S"]
+    closed_loop_percent: Float[Array, ""]
+    fit: EllipsoidFit
+
+
+class SmoothPdrResult(eqx.Module):
+    """Output of `run_smooth`, per sample.
+
+    Attributes:
+        positions_m: ``(T, 2)`` (east, north) after each sample, m; the last row is the end point.
+        heading_rad: ``(T,)`` heading after each sample (that of the last step, in the soft sense).
+        step_weight: ``(T,)`` how much of a step sample k is, in [0, 1].
+        distance_m: ``()`` the distance walked (``Σ w_k S_k``).
+        num_steps: ``()`` the soft step count ``Σ w_k``.
+        closed_loop_percent: ``()`` end-to-start distance in % of the distance walked.
+        fit: the `EllipsoidFit` of the calibration phase.
+    """
+
+    positions_m: Float[Array, "T 2"]
+    heading_rad: Float[Array, " T"]
+    step_weight: Float[Array, " T"]
+    distance_m: Float[Array, ""]
+    num_steps: Float[Array, ""]
     closed_loop_percent: Float[Array, ""]
     fit: EllipsoidFit
 
@@ -134,17 +179,16 @@ def _check_recording(recording: Recording, scheme: str) -> None:
 
 
 class _Prepared(eqx.Module):
-    """What both the hard pipeline and its smooth relaxation need before the steps."""
+    """What both decision modes need before the steps."""
 
     field: Array  # (T, 3) the magnetometer as the scheme corrects it
     attitude: Array  # (T, 4) gyro attitude
     walk: Array  # (T,) walking samples
-    first_walk: Array  # () index of the first walking sample
     heading0: Array  # () initial (magnetic) heading
     gyro_at_start: Array  # () gyro heading at the start of the walk
     fit: EllipsoidFit
-    nis_rejected: Array  # (T,) samples the held residual-bias filter gated (robust online only)
-    reference_field: Array  # () undisturbed field strength the scheme's field should have
+    fusion: HeadingFusion  # the scheme's heading source
+    context: object  # the fusion's per-sample context
 
 
 def calibration_samples(
@@ -184,77 +228,54 @@ def _prepare(
     scheme: str,
     max_samples: int,
     fit: EllipsoidFit | None = None,
-    gyro_bias: GyroBias = "still",
-    fusion: Fusion = "eq33",
-    tests: DisturbanceTests | None = None,
 ) -> _Prepared:
     """Steps 1–4 of the module docstring: calibration per scheme, alignment, gyro attitude."""
     if scheme not in SCHEMES:
         raise ValueError(f"run: scheme must be one of {SCHEMES}, got {scheme!r}")
-    if fusion not in FUSIONS:
-        raise ValueError(f"run: fusion must be one of {FUSIONS}, got {fusion!r}")
-    if gyro_bias not in GYRO_BIAS:
-        raise ValueError(f"run: gyro_bias must be one of {GYRO_BIAS}, got {gyro_bias!r}")
+    if not isinstance(params, PdrParams):
+        raise TypeError(f"run: params must be a PdrParams, got {type(params).__name__}")
     if not is_traced(recording.acc, recording.still, recording.walk, recording.calibration):
         _check_recording(recording, scheme)
-    dt = 1.0 / recording.fs
     still, walk = recording.still & recording.valid, recording.walk & recording.valid
-    # Only the still phase before the walk aligns the sensor.
     first_walk = jnp.argmax(walk)
-    still = still & (jnp.arange(still.shape[0]) < first_walk)
 
     fit = fit_calibration(recording, max_samples) if fit is None else fit
-    nis_rejected = jnp.zeros(walk.shape, bool)
     # Without a usable fit the mean magnitude stands in (the result is flagged by fit.ok anyway).
     mean_strength = jnp.mean(jnp.linalg.norm(recording.mag, axis=-1))
     reference_field = jnp.where(fit.ok & (scheme != "uncalibrated"), fit.field, mean_strength)
+    nis_rejected = None
     if scheme == "uncalibrated":
         field = recording.mag
     else:
         # A failed fit (flagged in result.fit) falls back to the raw readings rather than NaN.
         field = jnp.where(fit.ok, fit.correct(recording.mag), recording.mag)
-        if scheme == "online" and fusion == "robust":
-            # Held while disturbed: no learning from an implausible strength, gated by its NIS.
-            track = held_residual_bias(
-                field,
-                reference_field_uT=reference_field,
-                mask=walk,
-                magnitude_tol_uT=None if tests is None else tests.magnitude_tol_uT,
-                process_std_uT=params.bias_process_std_uT,
-                measurement_std_uT=params.bias_measurement_std_uT,
-            )
-            field, nis_rejected = track.corrected_uT, track.gated
-        elif scheme == "online":
-            track = track_residual_bias(
-                field,
-                reference_field=reference_field,
-                process_std_uT=params.bias_process_std_uT,
-                measurement_std_uT=params.bias_measurement_std_uT,
-                mask=walk,
-            )
-            field = track.corrected_uT
+        if scheme == "online":
+            field, nis_rejected = params.fusion.track_bias(field, reference_field, walk, params.bias_filter)
 
-    bias = jnp.zeros(3, recording.gyr.dtype) if gyro_bias == "none" else masked_mean(recording.gyr, still)
-    initial, heading0 = initial_attitude(recording.acc, field, still, params.declination_rad)
-    attitude = gyro_attitude(
-        initial,
-        recording.gyr,
-        dt,
-        bias,
-        start_index=first_walk,
-        acc=recording.acc,
-        tilt_gain=params.tilt_gain,
+    alignment = params.alignment
+    attitude, heading0 = alignment.align(recording.acc, recording.gyr, field, recording.fs, still, first_walk)
+    fusion = _SCHEME_FUSION.get(scheme, params.fusion)
+    context = fusion.context(
+        FusionInputs(
+            field_uT=field,
+            attitude=attitude,
+            fs=recording.fs,
+            walk=walk,
+            initial_heading=heading0,
+            reference_field_uT=reference_field,
+            nis_rejected=nis_rejected,
+            declination_rad=alignment.declination_rad,
+        )
     )
     return _Prepared(
         field=field,
         attitude=attitude,
         walk=walk,
-        first_walk=first_walk,
         heading0=heading0,
         gyro_at_start=geometry.heading_from_quat(attitude[first_walk]),
         fit=fit,
-        nis_rejected=nis_rejected,
-        reference_field=reference_field,
+        fusion=fusion,
+        context=context,
     )
 
 
@@ -262,30 +283,17 @@ def run(
     recording: Recording,
     params: PdrParams | None = None,
     scheme: Scheme = "online",
+    *,
     max_steps: int = 1024,
-    step_model: StepModel = "power",
     max_calibration_samples: int = 4096,
-    gyro_bias: GyroBias = "still",
-    fusion: Fusion = "eq33",
-    disturbance_tests: DisturbanceTests | None = None,
-    heading_filter_params: HeadingFilterParams | None = None,
+    fit: EllipsoidFit | None = None,
 ) -> PdrResult:
-    """Run the PDR pipeline on one recording with one of the schemes (see the module docstring).
+    """Run the exact PDR pipeline on one recording with one of the schemes (module docstring).
 
-    The exact, hard version (for evaluation); `pdrjax.pdr.run_smooth` is its differentiable
-    relaxation. Vmap over walks or over `PdrParams` at the call site. ``max_calibration_samples``
-    (static) bounds the ellipsoid fit's work: a longer calibration phase is evenly subsampled
-    (`calibration_samples`). ``gyro_bias`` (static): ``"still"`` subtracts the still phase's mean rate
-    (the paper's choice, right for a sensor at rest on a table); ``"none"`` trusts the gyroscope as
-    delivered (right for phones, whose driver removes the bias, held in a hand that slowly turns by a
-    few mrad/s: on the IPIN logs that "bias" is 5–10 mrad/s and would add 0.3–0.6°/s of drift).
-
-    ``fusion`` (static) for the magnetometer schemes: ``"eq33"`` (default, the paper's per-step rule
-    exactly as written, `fuse_heading`) or ``"robust"``: per sample, magnetic disturbances are detected
-    (`pdrjax.pdr.detect_disturbance`, thresholds ``disturbance_tests``), the online scheme's residual-bias
-    filter is held while they last (`pdrjax.pdr.robust_heading.held_residual_bias`), and the heading is
-    the disturbance-aware filter's (`pdrjax.pdr.heading_filter`, ``heading_filter_params``), read at the
-    steps; ``fused`` then marks steps where the field was trusted.
+    Vmap over walks or over `PdrParams` at the call site. ``max_steps`` (static) sizes the step arrays;
+    ``max_calibration_samples`` (static) bounds the ellipsoid fit's work: a longer calibration phase is
+    evenly subsampled (`calibration_samples`). ``fit``: a precomputed `fit_calibration` of this
+    recording (default: fitted here).
 
     Raises:
         ValueError: an unknown scheme; on concrete input also a recording without a walk, without a still
@@ -293,33 +301,17 @@ def run(
             which no step is detected. Under jit/vmap these show as ``fit.ok`` False or zero steps.
     """
     params = PdrParams() if params is None else params
-    prepared = _prepare(
-        recording, params, scheme, max_calibration_samples, None, gyro_bias, fusion, disturbance_tests
-    )
-    return _run_prepared(
-        recording,
-        params,
-        scheme,
-        prepared,
-        max_steps,
-        step_model,
-        fusion,
-        disturbance_tests,
-        heading_filter_params,
-    )
+    prepared = _prepare(recording, params, scheme, max_calibration_samples, fit)
+    return _run_prepared(recording, params, prepared, max_steps)
 
 
 def run_schemes(
     recording: Recording,
     params: PdrParams | None = None,
-    schemes=("uncalibrated", "initial", "online"),
+    schemes=PAPER_SCHEMES,
+    *,
     max_steps: int = 1024,
-    step_model: StepModel = "power",
     max_calibration_samples: int = 4096,
-    gyro_bias: GyroBias = "still",
-    fusion: Fusion = "eq33",
-    disturbance_tests: DisturbanceTests | None = None,
-    heading_filter_params: HeadingFilterParams | None = None,
 ) -> dict[str, PdrResult]:
     """`run` for several schemes of one recording, sharing the calibration fit: ``{scheme: PdrResult}``."""
     params = PdrParams() if params is None else params
@@ -329,85 +321,44 @@ def run_schemes(
     fit = fit_calibration(recording, max_calibration_samples)
     return {
         scheme: _run_prepared(
-            recording,
-            params,
-            scheme,
-            _prepare(
-                recording, params, scheme, max_calibration_samples, fit, gyro_bias, fusion, disturbance_tests
-            ),
-            max_steps,
-            step_model,
-            fusion,
-            disturbance_tests,
-            heading_filter_params,
+            recording, params, _prepare(recording, params, scheme, max_calibration_samples, fit), max_steps
         )
         for scheme in schemes
     }
 
 
-def _run_prepared(
-    recording: Recording,
-    params: PdrParams,
-    scheme: str,
-    prepared: _Prepared,
-    max_steps: int,
-    step_model: str,
-    fusion: Fusion = "eq33",
-    tests: DisturbanceTests | None = None,
-    heading_params: HeadingFilterParams | None = None,
-) -> PdrResult:
+def _headings(prepared: _Prepared, declination_rad) -> tuple[Array, Array]:
+    """Per sample: the gyro attitude's heading and the tilt-compensated magnetic heading."""
+    roll, pitch, _ = geometry.quat_to_euler(prepared.attitude)
+    gyro_heading = geometry.heading_from_quat(prepared.attitude)
+    return gyro_heading, magnetic_heading(prepared.field, roll, pitch, declination_rad)
+
+
+def _run_prepared(recording: Recording, params: PdrParams, prepared: _Prepared, max_steps: int) -> PdrResult:
     dtype = recording.acc.dtype
-    attitude, field, walk = prepared.attitude, prepared.field, prepared.walk
-    steps = detect_steps(
-        recording.acc,
-        fs=recording.fs,
-        threshold_mps2=params.threshold_mps2,
-        min_interval_s=params.min_interval_s,
-        mask=walk,
-        max_steps=max_steps,
-    )
+    steps = params.steps.detect(recording.acc, fs=recording.fs, mask=prepared.walk, max_steps=max_steps)
     if not is_traced(steps.num_steps) and int(steps.num_steps) == 0:
         raise ValueError(
             "run: no steps were detected during the walk; check recording.walk and the step thresholds "
-            f"(threshold_mps2={float(params.threshold_mps2)}, min_interval_s={float(params.min_interval_s)})"
+            f"(steps.threshold_mps2={float(params.steps.threshold_mps2)}, "
+            f"steps.min_interval_s={float(params.steps.min_interval_s)})"
         )
-    lengths = step_lengths(steps, tau=params.tau, exponent=params.exponent, model=step_model)
-    at_steps = attitude[steps.index]
+    lengths = params.length(steps)
+    at_steps = prepared.attitude[steps.index]
     roll, pitch, _ = geometry.quat_to_euler(at_steps)
     gyro_heading = geometry.heading_from_quat(at_steps)
-    mag_heading = magnetic_heading(field[steps.index], roll, pitch, params.declination_rad)
-
-    if scheme == "gyro_only":
-        heading, fused = gyro_heading, jnp.zeros_like(steps.mask)
-    elif scheme == "mag_only":
-        heading, fused = mag_heading, steps.mask
-    elif fusion == "robust":
-        disturbance, track, _, _ = fuse_disturbance_aware(
-            field,
-            attitude,
-            recording.fs,
-            mask=walk,
-            initial_heading=prepared.heading0,
-            reference_field_uT=prepared.reference_field,
-            nis_rejected=prepared.nis_rejected if scheme == "online" else None,
-            declination_rad=params.declination_rad,
-            tests=tests,
-            params=heading_params,
-        )
-        heading = track.heading_rad[steps.index]
-        fused = ~disturbance.disturbed[steps.index] & steps.mask
-    else:
-        heading, fused = fuse_heading(
-            gyro_heading,
-            mag_heading,
-            steps.mask,
-            prepared.heading0,
-            prepared.gyro_at_start,
-            prepared.heading0,
-            alpha=params.alpha,
-            beta=params.beta,
-            lam=params.lam,
-        )
+    mag_heading = magnetic_heading(prepared.field[steps.index], roll, pitch, params.alignment.declination_rad)
+    heading, fused = fuse_at_steps(
+        prepared.fusion,
+        prepared.context,
+        gyro_heading,
+        mag_heading,
+        steps.index,
+        steps.mask,
+        prepared.heading0,
+        prepared.gyro_at_start,
+        prepared.heading0,
+    )
     start = jnp.zeros(2, dtype)
     positions = dead_reckon(lengths, heading, steps.mask, start)
     return PdrResult(
@@ -417,5 +368,127 @@ def _run_prepared(
         steps=steps,
         fused=fused,
         closed_loop_percent=closed_loop_error_percent(positions, lengths, steps.mask, start),
+        fit=prepared.fit,
+    )
+
+
+def run_smooth(
+    recording: Recording,
+    params: PdrParams | None = None,
+    scheme: Scheme = "online",
+    *,
+    interval_window: int = 128,
+    max_calibration_samples: int = 4096,
+    fit: EllipsoidFit | None = None,
+) -> SmoothPdrResult:
+    """Run the relaxed pipeline (module docstring); differentiate a loss of its output.
+
+    Same schemes, parameters, inputs and errors as `run`; the stages' relaxation widths come from
+    ``params`` (`PdrParams.hardened` reproduces `run`). ``interval_window`` (static) is how many past
+    samples the minimum-interval test looks at; it must exceed ``T_th · f_s`` (checked on concrete
+    input). ``fit`` is a precomputed `fit_calibration` of this recording (default: fitted here).
+    With the `Robust` fusion the heading is the disturbance-aware filter's at every sample (see `Robust`).
+    """
+    params = PdrParams() if params is None else params
+    detector, model = params.steps, params.length
+    if not is_traced(recording.fs, detector.min_interval_s):
+        needed = float(detector.min_interval_s) * float(recording.fs)
+        if needed >= interval_window:
+            raise ValueError(
+                f"run_smooth: steps.min_interval_s · fs = {needed:.0f} samples does not fit interval_window="
+                f"{interval_window}; pass interval_window={int(needed) + 2} or more"
+            )
+    prepared = _prepare(recording, params, scheme, max_calibration_samples, fit)
+    fusion, context = prepared.fusion, prepared.context
+    lags = jnp.arange(1, interval_window + 1)
+    dtype = recording.acc.dtype
+    fs = jnp.asarray(recording.fs, dtype)
+    time = jnp.arange(recording.acc.shape[0], dtype=dtype) / fs
+    filtered, level = detector.signal(recording.acc, prepared.walk, fs)
+    candidate = detector.candidates(filtered, level, prepared.walk, fs)
+    gyro_heading, mag_heading = _headings(prepared, params.alignment.declination_rad)
+
+    def step(state, inputs):
+        (
+            recent,
+            taken_before,
+            low_fresh,
+            low,
+            total,
+            count,
+            psi,
+            psi_g_last,
+            psi_m_last,
+            position,
+            distance,
+        ) = state
+        cand, k, a, psi_g, psi_m = inputs
+        # Step mass within T_th before this sample (hard: whether a step is ≤ T_th ago); a step may
+        # take only what is left of a budget of one, so a peak blurred over samples still counts once.
+        back = k - lags
+        inside = detector.within_interval(time[k] - time[jnp.maximum(back, 0)])
+        taken = jnp.sum(jnp.where(back >= 0, recent * inside, 0.0))
+        w = jnp.minimum(cand, jnp.clip(1.0 - taken, 0.0, 1.0))
+        # Eq. 27's window statistics over the samples since the last step, up to and including this one.
+        # A_min: the minimum since the last step. A kept step's last step is more than T_th ago, so the
+        # running minimum restarts only with step mass leaving the T_th window (from ``low_fresh``, which
+        # restarts at each step): the first half of a blurred peak does not restart it for the second.
+        leaving = jnp.clip(taken_before + recent[0] - taken, 0.0, 1.0)
+        low = jnp.minimum((1.0 - leaving) * low + leaving * low_fresh, a)
+        low_fresh = jnp.minimum(low_fresh, a)
+        total, count = total + a, count + 1.0
+        length = model.length(a - low, total / count)
+        new, _ = fusion.update(
+            context,
+            psi,
+            psi_g,
+            angle_diff(psi_g, psi_g_last),
+            psi_m,
+            angle_diff(psi_m, psi_m_last),
+            k,
+            relaxed=True,
+        )
+        position = position + w * length * jnp.stack([jnp.sin(new), jnp.cos(new)])
+        distance = distance + w * length
+        state = (
+            jnp.concatenate([jnp.reshape(w, (1,)), recent[:-1]]),
+            taken,
+            (1.0 - w) * low_fresh + w * a,  # restart at the peak, the maximum of its segment
+            low,
+            (1.0 - w) * total,
+            (1.0 - w) * count,
+            wrap_angle(psi + w * angle_diff(new, psi)),
+            wrap_angle(psi_g_last + w * angle_diff(psi_g, psi_g_last)),
+            wrap_angle(psi_m_last + w * angle_diff(psi_m, psi_m_last)),
+            position,
+            distance,
+        )
+        return state, (position, state[6], w)
+
+    zero = jnp.zeros((), dtype)
+    initial = (
+        jnp.zeros(interval_window, dtype),
+        zero,
+        filtered[0],
+        filtered[0],
+        zero,
+        zero,
+        jnp.asarray(prepared.heading0, dtype),
+        jnp.asarray(prepared.gyro_at_start, dtype),
+        jnp.asarray(prepared.heading0, dtype),
+        jnp.zeros(2, dtype),
+        zero,
+    )
+    final, (positions, heading, step_weight) = jax.lax.scan(
+        step, initial, (candidate, jnp.arange(time.shape[0]), filtered, gyro_heading, mag_heading)
+    )
+    distance = final[-1]
+    return SmoothPdrResult(
+        positions_m=positions,
+        heading_rad=heading,
+        step_weight=step_weight,
+        distance_m=distance,
+        num_steps=jnp.sum(step_weight),
+        closed_loop_percent=100.0 * jnp.linalg.norm(positions[-1]) / jnp.maximum(distance, 1e-9),
         fit=prepared.fit,
     )

@@ -30,7 +30,7 @@ heading replaced.
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import ClassVar
 
 import equinox as eqx
 import jax
@@ -39,7 +39,8 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Bool, Float
 
 from pdrjax import geometry
-from pdrjax.magnetics import BiasTrack, EllipsoidFit, track_residual_bias
+from pdrjax._params import number, require
+from pdrjax.magnetics import BiasTrack, EllipsoidFit, ResidualBiasFilter
 from pdrjax.pdr.disturbance import (
     Disturbance,
     DisturbanceTests,
@@ -47,18 +48,21 @@ from pdrjax.pdr.disturbance import (
     detect_disturbance,
     inclination,
 )
-from pdrjax.pdr.heading import gyro_attitude, initial_attitude, masked_mean
+from pdrjax.pdr.fusion import FusionInputs, HeadingFusion
+from pdrjax.pdr.heading import Alignment
 from pdrjax.types import Recording
 
 __all__ = [
     "INITIAL_HEADING_STD_RAD",
-    "NO_DETECTION",
     "HeadingFilterParams",
     "HeadingTrack",
+    "Robust",
+    "RobustContext",
     "RobustHeading",
     "fuse_disturbance_aware",
     "heading_filter",
     "held_residual_bias",
+    "no_detection",
     "robust_heading",
 ]
 
@@ -75,23 +79,21 @@ class HeadingFilterParams(eqx.Module):
     at an earlier state of this filter): 1 s 1.38° / 5.19°, 5 s 1.38° / 5.17°, 20 s 1.35° / 5.62°.
     """
 
-    gyro_noise_rad_sqrt_s: Float[ArrayLike, ""] = float(np.deg2rad(0.3))
-    bias_walk_rad_s_sqrt_s: Float[ArrayLike, ""] = float(np.deg2rad(0.002))
-    initial_bias_std_rad_s: Float[ArrayLike, ""] = float(np.deg2rad(0.2))
-    mag_heading_std_rad: Float[ArrayLike, ""] = float(np.deg2rad(5.0))
-    mag_correlation_s: Float[ArrayLike, ""] = 5.0
-    innovation_gate: Float[ArrayLike, ""] = 9.0  # χ²(1) at 0.9973, a 3σ innovation
-    reacquire_s: Float[ArrayLike, ""] = 2.0
-    max_correction_rad_s: Float[ArrayLike, ""] = float(np.deg2rad(3.0))
+    gyro_noise_rad_sqrt_s: Float[Array, ""] = number(float(np.deg2rad(0.3)))
+    bias_walk_rad_s_sqrt_s: Float[Array, ""] = number(float(np.deg2rad(0.002)))
+    initial_bias_std_rad_s: Float[Array, ""] = number(float(np.deg2rad(0.2)))
+    mag_heading_std_rad: Float[Array, ""] = number(float(np.deg2rad(5.0)))
+    mag_correlation_s: Float[Array, ""] = number(5.0)
+    innovation_gate: Float[Array, ""] = number(9.0)  # χ²(1) at 0.9973, a 3σ innovation
+    reacquire_s: Float[Array, ""] = number(2.0)
+    max_correction_rad_s: Float[Array, ""] = number(float(np.deg2rad(3.0)))
 
-
-NO_DETECTION = {
-    "tests": DisturbanceTests(magnitude_tol_uT=1e9, dip_tol_rad=1e9, heading_rate_tol_rad=1e9, hold_s=0.0),
-    "params": HeadingFilterParams(innovation_gate=1e12),
-    "residual_bias": False,
-}
-"""`robust_heading` options for the same filter updated by every sample: no detector, no innovation gate,
-no residual-bias filter (``robust_heading(recording, fit, **NO_DETECTION)``: what the detection buys)."""
+    def __check_init__(self):
+        for name in ("gyro_noise_rad_sqrt_s", "bias_walk_rad_s_sqrt_s", "initial_bias_std_rad_s"):
+            require(self, name, lambda v: v >= 0, "≥ 0")
+        for name in ("mag_heading_std_rad", "mag_correlation_s", "innovation_gate", "max_correction_rad_s"):
+            require(self, name, lambda v: v > 0, "positive")
+        require(self, "reacquire_s", lambda v: v >= 0, "≥ 0 s")
 
 
 class HeadingTrack(eqx.Module):
@@ -248,25 +250,17 @@ def held_residual_bias(
     reference_field_uT: Float[ArrayLike, ""],
     mask: Bool[Array, " T"],
     magnitude_tol_uT: Float[ArrayLike, ""] | None = None,
-    process_std_uT: Float[ArrayLike, ""] = 0.04,
-    measurement_std_uT: Float[ArrayLike, ""] = 0.7,
-    gate_probability: float = 0.999,
+    bias_filter: ResidualBiasFilter | None = None,
 ) -> BiasTrack:
-    """The residual-bias UKF (`pdrjax.magnetics.track_residual_bias`) held while the field is disturbed:
+    """The residual-bias UKF (`pdrjax.magnetics.ResidualBiasFilter`) held while the field is disturbed:
     it learns only from samples of ``mask`` whose strength is within ``magnitude_tol_uT`` of the
-    reference (default: `DisturbanceTests`'), and its χ² gate (``gate_probability``) skips the rest;
-    ``BiasTrack.gated`` is the detector's NIS test."""
+    reference (default: `DisturbanceTests`'), and its χ² gate (``bias_filter.gate_probability``) skips
+    the rest; ``BiasTrack.gated`` is the detector's NIS test."""
     magnitude_tol_uT = DisturbanceTests().magnitude_tol_uT if magnitude_tol_uT is None else magnitude_tol_uT
+    bias_filter = ResidualBiasFilter() if bias_filter is None else bias_filter
     strength = jnp.linalg.norm(field_uT, axis=-1)
     plausible = mask & (jnp.abs(strength - reference_field_uT) <= magnitude_tol_uT)
-    return track_residual_bias(
-        field_uT,
-        reference_field=reference_field_uT,
-        process_std_uT=process_std_uT,
-        measurement_std_uT=measurement_std_uT,
-        mask=plausible,
-        gate_probability=gate_probability,
-    )
+    return bias_filter.track(field_uT, reference_field_uT=reference_field_uT, mask=plausible, gated=True)
 
 
 def fuse_disturbance_aware(
@@ -324,18 +318,12 @@ def robust_heading(
     fit: EllipsoidFit | None = None,
     *,
     mask: Bool[ArrayLike, " T"] | None = None,
-    tests: DisturbanceTests | None = None,
-    params: HeadingFilterParams | None = None,
+    fusion: Robust | None = None,
+    alignment: Alignment | None = None,
+    bias_filter: ResidualBiasFilter | None = None,
     residual_bias: bool = True,
-    bias_process_std_uT: Float[ArrayLike, ""] = 0.04,
-    bias_measurement_std_uT: Float[ArrayLike, ""] = 0.7,
-    nis_gate_probability: float = 0.999,
     reference_field_uT: Float[ArrayLike, ""] | None = None,
     reference_dip_rad: Float[ArrayLike, ""] | None = None,
-    declination_rad: Float[ArrayLike, ""] = 0.0,
-    tilt_gain: Float[ArrayLike, ""] = 0.05,
-    gyro_bias: Literal["still", "none"] = "none",
-    alignment_s: float = 0.5,
 ) -> RobustHeading:
     """Disturbance-aware heading of a recording (module docstring), sample by sample.
 
@@ -344,22 +332,21 @@ def robust_heading(
             it has no walk phase).
         fit: the magnetometer calibration (`pdrjax.magnetics.fit_ellipsoid`, e.g. of a separate
             calibration recording); None uses the raw readings.
-        tests, params: the detector's thresholds and the filter's noise levels (defaults: their classes').
-        residual_bias: track the residual bias with the UKF (`pdrjax.magnetics.track_residual_bias`),
-            learning only from samples that pass the magnitude test; its innovation gate
-            (``nis_gate_probability``) is the detector's NIS test.
+        fusion: the detector's thresholds and the filter's noise levels (default `Robust()`).
+        alignment: initial alignment, gyro bias, tilt correction and declination (default `Alignment()`,
+            the paper's: still-phase gyro bias, no tilt correction; for phones e.g.
+            ``Alignment(gyro_bias=FactoryCalibrated(), tilt_gain=0.05)``).
+        bias_filter: the residual-bias UKF's settings (default `ResidualBiasFilter()`).
+        residual_bias: track the residual bias with the UKF, learning only from samples that pass the
+            magnitude test; its innovation gate is the detector's NIS test.
         reference_field_uT, reference_dip_rad: the undisturbed field; default: the fit's field strength
             (else the median strength) and the median inclination of the corrected field over the samples
             whose strength passes the magnitude test (the undisturbed majority's; it looks at the whole
             walk, so give a reference, e.g. from a geomagnetic model, for a strictly causal run).
-        declination_rad: added to magnetic headings.
-        tilt_gain: gravity-aided tilt correction of the gyro attitude (`gyro_attitude`).
-        gyro_bias: ``"still"`` subtracts the mean rate of the still samples before the start, ``"none"``
-            trusts the gyro as delivered (phones).
-        alignment_s: the initial tilt is the mean specific force over the still samples before the start
-            or, without any, over the first ``alignment_s`` seconds.
     """
-    tests = DisturbanceTests() if tests is None else tests
+    fusion = Robust() if fusion is None else fusion
+    alignment = Alignment() if alignment is None else alignment
+    tests = fusion.tests
     fs = float(np.asarray(recording.fs))
     valid = np.asarray(recording.valid, bool)
     if mask is None:
@@ -368,33 +355,12 @@ def robust_heading(
     mask = np.asarray(mask, bool) & valid
     if not mask.any():
         raise ValueError("robust_heading: no sample to process (mask and recording.valid are all False)")
-    if gyro_bias not in ("still", "none"):
-        raise ValueError(f"robust_heading: gyro_bias must be 'still' or 'none', got {gyro_bias!r}")
     start = int(np.argmax(mask))
-    index = np.arange(mask.shape[0])
-    still = np.asarray(recording.still, bool) & valid & (index < start)
-    aligning = (
-        still if still.sum() >= 2 else (index >= start) & (index < start + max(2, round(alignment_s * fs)))
-    )
-    aligning = jnp.asarray(aligning)
+    still = jnp.asarray(np.asarray(recording.still, bool) & valid)
     mask = jnp.asarray(mask)
 
     field = recording.mag if fit is None else jnp.where(fit.ok, fit.correct(recording.mag), recording.mag)
-    initial, heading0 = initial_attitude(recording.acc, field, aligning, declination_rad)
-    rate_bias = (
-        masked_mean(recording.gyr, aligning)
-        if gyro_bias == "still" and still.sum() >= 2
-        else jnp.zeros(3, recording.gyr.dtype)
-    )
-    attitude = gyro_attitude(
-        initial,
-        recording.gyr,
-        1.0 / fs,
-        rate_bias,
-        start_index=start,
-        acc=recording.acc,
-        tilt_gain=tilt_gain,
-    )
+    attitude, heading0 = alignment.align(recording.acc, recording.gyr, field, fs, still, start)
 
     if reference_field_uT is None:
         strength = jnp.linalg.norm(field, axis=-1)
@@ -406,9 +372,7 @@ def robust_heading(
             reference_field_uT=reference_field_uT,
             mask=mask,
             magnitude_tol_uT=tests.magnitude_tol_uT,
-            process_std_uT=bias_process_std_uT,
-            measurement_std_uT=bias_measurement_std_uT,
-            gate_probability=nis_gate_probability,
+            bias_filter=bias_filter,
         )
         field, nis_rejected = bias_track.corrected_uT, bias_track.gated
     disturbance, track, mag_heading, gyro_heading = fuse_disturbance_aware(
@@ -420,9 +384,9 @@ def robust_heading(
         reference_field_uT=reference_field_uT,
         reference_dip_rad=reference_dip_rad,
         nis_rejected=nis_rejected,
-        declination_rad=declination_rad,
+        declination_rad=alignment.declination_rad,
         tests=tests,
-        params=params,
+        params=fusion.filter,
     )
     # Replace the heading: a rotation about the vertical by the filter's correction of the gyro heading.
     correction = geometry.angle_diff(track.heading_rad, gyro_heading)
@@ -436,3 +400,70 @@ def robust_heading(
         disturbance=disturbance,
         track=track,
     )
+
+
+class RobustContext(eqx.Module):
+    """`Robust.context`: the detector's decisions and the filter's track over the walk."""
+
+    disturbance: Disturbance
+    track: HeadingTrack
+
+
+class Robust(HeadingFusion):
+    """Disturbance-aware heading fusion (beyond the paper): per sample, magnetic disturbances are
+    detected (`pdrjax.pdr.detect_disturbance`, thresholds ``tests``), the online scheme's residual-bias
+    filter is held while they last (`held_residual_bias`), and the heading is `heading_filter`'s
+    (noise levels ``filter``), read at the steps; a step is "fused" where the field was trusted.
+
+    In the relaxed pipeline the track is read at every sample the same way: the detector's decisions and
+    the filter's gates stay hard (its heading is differentiable in the step and alignment parameters,
+    not in the detector's thresholds, which no walked-distance or end-point loss identifies).
+    """
+
+    tests: DisturbanceTests = eqx.field(default_factory=DisturbanceTests)
+    filter: HeadingFilterParams = eqx.field(default_factory=HeadingFilterParams)
+    name: ClassVar[str] = "robust"
+
+    def track_bias(self, field_uT, reference_field_uT, walk, bias_filter):
+        track = held_residual_bias(
+            field_uT,
+            reference_field_uT=reference_field_uT,
+            mask=walk,
+            magnitude_tol_uT=self.tests.magnitude_tol_uT,
+            bias_filter=bias_filter,
+        )
+        return track.corrected_uT, track.gated
+
+    def context(self, inputs: FusionInputs) -> RobustContext:
+        disturbance, track, _, _ = fuse_disturbance_aware(
+            inputs.field_uT,
+            inputs.attitude,
+            inputs.fs,
+            mask=inputs.walk,
+            initial_heading=inputs.initial_heading,
+            reference_field_uT=inputs.reference_field_uT,
+            nis_rejected=inputs.nis_rejected,
+            declination_rad=inputs.declination_rad,
+            tests=self.tests,
+            params=self.filter,
+        )
+        return RobustContext(disturbance=disturbance, track=track)
+
+    def update(self, context, heading, gyro_heading, gyro_change, mag_heading, mag_change, index, *, relaxed):
+        trusted = ~context.disturbance.disturbed[index]
+        return context.track.heading_rad[index], trusted.astype(heading.dtype)
+
+
+def no_detection() -> dict:
+    """`robust_heading` options for the same filter updated by every sample: no detector, no innovation
+    gate, no residual-bias filter (``robust_heading(recording, fit, **no_detection())``: what the
+    detection buys)."""
+    return {
+        "fusion": Robust(
+            tests=DisturbanceTests(
+                magnitude_tol_uT=1e9, dip_tol_rad=1e9, heading_rate_tol_rad=1e9, hold_s=0.0
+            ),
+            filter=HeadingFilterParams(innovation_gate=1e12),
+        ),
+        "residual_bias": False,
+    }

@@ -24,12 +24,15 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
+from pdrjax._params import number, require
 from pdrjax._platform import is_traced
 from pdrjax.pdr.filtering import butter2_lowpass, filtfilt
+from pdrjax.pdr.relaxation import gate
 
-__all__ = ["Steps", "detect_steps", "step_signal"]
+__all__ = ["THRESHOLD_MODES", "StepDetection", "Steps", "detect_steps", "step_signal"]
 
 ThresholdMode = Literal["adaptive", "absolute"]
+THRESHOLD_MODES = ("adaptive", "absolute")
 
 
 class Steps(eqx.Module):
@@ -77,7 +80,7 @@ def step_signal(
 ) -> tuple[Array, Array]:
     """The filtered acceleration magnitude and the threshold ``A_th,k`` of Eq. 26 (both ``(T,)``, m/s²).
 
-    Shared by the hard detector and its smooth relaxation (`pdrjax.pdr.smooth`).
+    Shared by the hard detector and its relaxation (`StepDetection.candidates`).
     """
     magnitude = jnp.linalg.norm(acc, axis=-1)
     b, a = butter2_lowpass(cutoff_hz, fs)
@@ -136,69 +139,142 @@ def _detect(
 _detect_jit = eqx.filter_jit(_detect)
 
 
+class StepDetection(eqx.Module):
+    """The step detector's parameters (Eq. 26), hard and relaxed (module docstring for the defaults).
+
+    Attributes:
+        threshold_mps2: ``A_th``: the margin above the moving mean (``"adaptive"``) or the absolute
+            threshold (``"absolute"``, the paper's form, e.g. 10.5), m/s².
+        min_interval_s: ``T_th``, the minimum time between steps, s.
+        cutoff_hz: cut-off of the zero-phase 2nd-order Butterworth low-pass, Hz.
+        window_s: length of the moving-mean window of the adaptive threshold, s.
+        delay_s: added to each peak time to estimate the heel strike, s.
+        threshold_mode: ``"adaptive"`` or ``"absolute"`` (static).
+        slope_width_mps3, amplitude_width_mps2, interval_width_s: the widths of the sigmoids that replace
+            the peak test (on the slope of the filtered magnitude), the threshold test and the
+            minimum-interval test in the relaxed pipeline (`pdrjax.pdr.run_smooth`); 0 is the exact test.
+    """
+
+    threshold_mps2: Float[Array, ""] = number(0.2)
+    min_interval_s: Float[Array, ""] = number(0.35)
+    cutoff_hz: Float[Array, ""] = number(3.0)
+    window_s: Float[Array, ""] = number(2.0)
+    delay_s: Float[Array, ""] = number(0.10)
+    threshold_mode: ThresholdMode = eqx.field(default="adaptive", static=True)
+    slope_width_mps3: Float[Array, ""] = number(0.1)
+    amplitude_width_mps2: Float[Array, ""] = number(0.05)
+    interval_width_s: Float[Array, ""] = number(0.02)
+
+    def __check_init__(self):
+        if self.threshold_mode not in THRESHOLD_MODES:
+            raise ValueError(
+                f"StepDetection: threshold_mode must be one of {THRESHOLD_MODES}, got {self.threshold_mode!r}"
+            )
+        require(self, "min_interval_s", lambda v: v >= 0, "≥ 0 s")
+        require(self, "cutoff_hz", lambda v: v > 0, "positive (Hz)")
+        require(self, "window_s", lambda v: v > 0, "positive (s)")
+        for name in ("slope_width_mps3", "amplitude_width_mps2", "interval_width_s"):
+            require(self, name, lambda v: v >= 0, "≥ 0 (0 is the exact test)")
+
+    def hardened(self) -> StepDetection:
+        """The same detector with every relaxation width 0."""
+        return eqx.tree_at(
+            lambda d: (d.slope_width_mps3, d.amplitude_width_mps2, d.interval_width_s),
+            self,
+            (jnp.zeros(()), jnp.zeros(()), jnp.zeros(())),
+        )
+
+    def signal(self, acc: Array, mask: Array, fs: Array) -> tuple[Array, Array]:
+        """The filtered acceleration magnitude and the threshold ``A_th,k`` (both ``(T,)``, m/s²)."""
+        dtype = acc.dtype
+        return step_signal(
+            acc,
+            mask,
+            jnp.asarray(fs, dtype),
+            jnp.asarray(self.cutoff_hz, dtype),
+            jnp.asarray(self.threshold_mps2, dtype),
+            jnp.asarray(self.window_s, dtype),
+            threshold_mode=self.threshold_mode,
+        )
+
+    def detect(
+        self,
+        acc: Float[ArrayLike, "T 3"],
+        *,
+        fs: Float[ArrayLike, ""],
+        mask: Bool[ArrayLike, " T"] | None = None,
+        max_steps: int = 1024,
+    ) -> Steps:
+        """Detect steps in a body-frame accelerometer signal (the hard form).
+
+        Jit-compiled; every parameter is traced (a sweep never recompiles); vmap over walks at the call
+        site.
+
+        Args:
+            acc: specific force ``(T, 3)``, m/s², body frame (any frame: only its magnitude is used).
+            fs: sample rate, Hz.
+            mask: ``(T,)`` False for samples to ignore (e.g. not walking); default all.
+            max_steps: size of the output arrays (static).
+
+        Raises:
+            ValueError: wrong shapes, fewer than 10 samples, or (on concrete input) a non-positive fs or
+                a cut-off at or above Nyquist.
+        """
+        acc = jnp.asarray(acc)
+        if acc.ndim != 2 or acc.shape[-1] != 3:
+            raise ValueError(f"detect_steps: acc must have shape (T, 3) (m/s²), got {acc.shape}")
+        if acc.shape[0] < 10:
+            raise ValueError(f"detect_steps: need at least 10 samples to filter, got {acc.shape[0]}")
+        if not jnp.issubdtype(acc.dtype, jnp.floating):
+            acc = acc.astype(jnp.zeros(()).dtype)
+        mask = jnp.ones(acc.shape[0], bool) if mask is None else jnp.asarray(mask, bool)
+        if mask.shape != acc.shape[:1]:
+            raise ValueError(f"detect_steps: mask must have shape ({acc.shape[0]},), got {mask.shape}")
+        if not is_traced(fs, self.cutoff_hz):
+            if not float(fs) > 0:
+                raise ValueError(f"detect_steps: fs must be positive, got {float(fs)}")
+            if not 0 < float(self.cutoff_hz) < float(fs) / 2:
+                raise ValueError(
+                    f"detect_steps: cutoff_hz must lie in (0, fs/2), got {float(self.cutoff_hz)}"
+                )
+        values = [fs, self.cutoff_hz, self.threshold_mps2, self.window_s, self.min_interval_s, self.delay_s]
+        return _detect_jit(
+            acc,
+            mask,
+            *(jnp.asarray(v, acc.dtype) for v in values),
+            threshold_mode=self.threshold_mode,
+            max_steps=max_steps,
+        )
+
+    def candidates(self, filtered: Array, level: Array, walk: Array, fs: Array) -> Array:
+        """Relaxed ``peak & above threshold & walking`` per sample, before the minimum-interval test.
+
+        With ``s_k = σ((a_{k+1} − a_k) f_s / w_slope)`` the soft "still rising" indicator, a peak weighs
+        ``max(s_{k−1} − s_k, 0)``: its sum over one rise and fall telescopes to 1, so a blurred peak
+        still counts as one step; the threshold multiplies by ``σ((a_k − A_th,k) / w_amplitude)``.
+        """
+        slope = (filtered[1:] - filtered[:-1]) * fs
+        rising = gate(slope, self.slope_width_mps3)  # s_k: a_{k+1} > a_k
+        peak = jnp.maximum(rising[:-1] - rising[1:], 0.0)  # s_{k−1} − s_k, inner samples
+        inner_walk = (walk[1:-1] & walk[:-2] & walk[2:]).astype(filtered.dtype)
+        above = gate(filtered[1:-1] - level[1:-1], self.amplitude_width_mps2)
+        zero = jnp.zeros(1, filtered.dtype)
+        return jnp.concatenate([zero, peak * above * inner_walk, zero])
+
+    def within_interval(self, elapsed_s: Array) -> Array:
+        """Relaxed ``elapsed ≤ T_th`` (whether an earlier step still blocks this one)."""
+        return 1.0 - gate(elapsed_s - self.min_interval_s, self.interval_width_s)
+
+
 def detect_steps(
     acc: Float[ArrayLike, "T 3"],
     *,
     fs: Float[ArrayLike, ""],
-    cutoff_hz: Float[ArrayLike, ""] = 3.0,
-    threshold_mps2: Float[ArrayLike, ""] = 0.2,
-    window_s: Float[ArrayLike, ""] = 2.0,
-    min_interval_s: Float[ArrayLike, ""] = 0.35,
-    delay_s: Float[ArrayLike, ""] = 0.10,
-    threshold_mode: ThresholdMode = "adaptive",
     mask: Bool[ArrayLike, " T"] | None = None,
     max_steps: int = 1024,
+    **parameters,
 ) -> Steps:
-    """Detect steps in a body-frame accelerometer signal (paper Eq. 26).
-
-    Jit-compiled; all thresholds are traced (a sweep never recompiles); vmap over walks at the call site.
-
-    Args:
-        acc: specific force ``(T, 3)``, m/s², body frame (any frame: only its magnitude is used).
-        fs: sample rate, Hz.
-        cutoff_hz: cut-off of the zero-phase 2nd-order Butterworth low-pass, Hz.
-        threshold_mps2: ``A_th``: the margin above the moving mean (``"adaptive"``) or the absolute
-            threshold (``"absolute"``, the paper's form, e.g. 10.5), m/s².
-        window_s: length of the moving-mean window of the adaptive threshold, s.
-        min_interval_s: ``T_th``, the minimum time between steps, s.
-        delay_s: added to each peak time to estimate the heel strike, s.
-        threshold_mode: ``"adaptive"`` (default) or ``"absolute"``.
-        mask: ``(T,)`` False for samples to ignore (e.g. not walking); default all.
-        max_steps: size of the output arrays (static).
-
-    Returns:
-        `Steps`.
-
-    Raises:
-        ValueError: wrong shapes, fewer than 10 samples, an unknown mode, or (on concrete input) a
-            non-positive fs, cut-off at or above Nyquist, or negative interval.
-    """
-    acc = jnp.asarray(acc)
-    if acc.ndim != 2 or acc.shape[-1] != 3:
-        raise ValueError(f"detect_steps: acc must have shape (T, 3) (m/s²), got {acc.shape}")
-    if acc.shape[0] < 10:
-        raise ValueError(f"detect_steps: need at least 10 samples to filter, got {acc.shape[0]}")
-    if threshold_mode not in ("adaptive", "absolute"):
-        raise ValueError(
-            f"detect_steps: threshold_mode must be 'adaptive' or 'absolute', got {threshold_mode!r}"
-        )
-    if not jnp.issubdtype(acc.dtype, jnp.floating):
-        acc = acc.astype(jnp.zeros(()).dtype)
-    mask = jnp.ones(acc.shape[0], bool) if mask is None else jnp.asarray(mask, bool)
-    if mask.shape != acc.shape[:1]:
-        raise ValueError(f"detect_steps: mask must have shape ({acc.shape[0]},), got {mask.shape}")
-    values = [fs, cutoff_hz, threshold_mps2, window_s, min_interval_s, delay_s]
-    if not is_traced(fs, cutoff_hz):
-        if not float(fs) > 0:
-            raise ValueError(f"detect_steps: fs must be positive, got {float(fs)}")
-        if not 0 < float(cutoff_hz) < float(fs) / 2:
-            raise ValueError(f"detect_steps: cutoff_hz must lie in (0, fs/2), got {float(cutoff_hz)}")
-    if not is_traced(min_interval_s) and float(min_interval_s) < 0:
-        raise ValueError(f"detect_steps: min_interval_s must be non-negative, got {float(min_interval_s)}")
-    return _detect_jit(
-        acc,
-        mask,
-        *(jnp.asarray(v, acc.dtype) for v in values),
-        threshold_mode=threshold_mode,
-        max_steps=max_steps,
-    )
+    """``StepDetection(**parameters).detect(acc, fs=fs, mask=mask, max_steps=max_steps)`` (paper Eq. 26):
+    the detector with some of its `StepDetection` fields set, e.g. ``detect_steps(acc, fs=100.0,
+    min_interval_s=0.3)``."""
+    return StepDetection(**parameters).detect(acc, fs=fs, mask=mask, max_steps=max_steps)

@@ -11,8 +11,11 @@ import pytest
 from pdrjax import geometry
 from pdrjax.pdr import (
     REASONS,
+    Alignment,
     DisturbanceTests,
+    FactoryCalibrated,
     HeadingFilterParams,
+    Robust,
     detect_disturbance,
     fit_calibration,
     heading_filter,
@@ -194,7 +197,7 @@ def disturbed_walk():
     from pdrjax.sim.sensors import MPU9250
 
     # A phone's gyro: the driver has removed most of the bias, ~0.15°/s remains (as on the Tyrex walk
-    # with disturbances), and the pipeline trusts it as delivered (gyro_bias="none").
+    # with disturbances), and the pipeline trusts it as delivered (FactoryCalibrated).
     sensors = eqx.tree_at(lambda s: s.gyro_bias_std, MPU9250, float(np.deg2rad(0.15)))
     scenario = Scenario(
         route=rectangle(20.0, 10.0),
@@ -209,12 +212,10 @@ def disturbed_walk():
     )
     recording, truth = simulate(scenario, key=jax.random.PRNGKey(3))
     turned, _ = field_disturbance(scenario, truth)
-    out = robust_heading(
-        recording,
-        fit_calibration(recording),
-        gyro_bias="none",
-        declination_rad=scenario.field_declination_rad,
+    alignment = Alignment(
+        gyro_bias=FactoryCalibrated(), tilt_gain=0.05, declination_rad=scenario.field_declination_rad
     )
+    out = robust_heading(recording, fit_calibration(recording), alignment=alignment)
     return recording, truth, out, np.degrees(np.asarray(turned))
 
 
@@ -255,8 +256,8 @@ def test_robust_heading_attitude_keeps_tilt_and_takes_the_filter_heading(disturb
 
 def test_robust_heading_rejects_bad_options(disturbed_walk):
     recording, _, _, _ = disturbed_walk
-    with pytest.raises(ValueError, match="gyro_bias"):
-        robust_heading(recording, gyro_bias="mean")
+    with pytest.raises(TypeError, match="gyro_bias must be a GyroBiasSource"):
+        Alignment(gyro_bias="mean")
     with pytest.raises(ValueError, match="no sample"):
         robust_heading(recording, mask=np.zeros(recording.t.shape[0], bool))
 
@@ -265,9 +266,11 @@ def test_pipeline_robust_fusion_reads_the_filter_at_the_steps(disturbed_walk):
     from pdrjax.pdr import PdrParams, run
 
     recording, truth, _, _ = disturbed_walk
-    params = PdrParams(declination_rad=float(np.radians(-2.76)))
-    kwargs = {"scheme": "online", "max_steps": 320, "gyro_bias": "none"}
-    robust = run(recording, params, fusion="robust", **kwargs)
+    params = PdrParams(
+        alignment=Alignment(gyro_bias=FactoryCalibrated(), declination_rad=float(np.radians(-2.76)))
+    )
+    kwargs = {"scheme": "online", "max_steps": 320}
+    robust = run(recording, eqx.tree_at(lambda p: p.fusion, params, Robust()), **kwargs)
     paper = run(recording, params, **kwargs)
     mask = np.asarray(robust.steps.mask)
     np.testing.assert_array_equal(np.asarray(robust.steps.index), np.asarray(paper.steps.index))
@@ -281,8 +284,8 @@ def test_pipeline_robust_fusion_reads_the_filter_at_the_steps(disturbed_walk):
     assert rmse(robust) < rmse(paper)
     fused = np.asarray(robust.fused)
     assert 0 < fused[mask].sum() < mask.sum() and not fused[~mask].any()
-    with pytest.raises(ValueError, match="fusion must be one of"):
-        run(recording, params, fusion="magic", **kwargs)
+    with pytest.raises(TypeError, match="fusion must be a HeadingFusion"):
+        PdrParams(fusion="robust")
 
 
 def test_detection_vmaps_over_sample_rates():

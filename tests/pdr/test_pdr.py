@@ -8,15 +8,18 @@ import pytest
 from pdrjax import geometry
 from pdrjax.magnetics import ErrorRanges
 from pdrjax.pdr import (
+    Eq33,
+    Kim,
     PdrParams,
+    Power,
+    StepDetection,
     closed_loop_error_percent,
     dead_reckon,
     detect_steps,
-    fuse_heading,
+    fuse_at_steps,
     gyro_attitude,
     magnetic_heading,
     run,
-    step_lengths,
     tilt_from_gravity,
 )
 from pdrjax.sim import IDEAL, Scenario, simulate
@@ -91,6 +94,11 @@ def test_tilt_correction_pulls_roll_and_pitch_to_gravity():
     np.testing.assert_allclose(zero_gain, plain, atol=1e-15)
 
 
+def fuse_heading(gyro, mag, mask, heading0, gyro0, mag0, **parameters):
+    """Eq. 33 over three steps (the exact decisions)."""
+    return fuse_at_steps(Eq33(**parameters), None, gyro, mag, jnp.arange(3), mask, heading0, gyro0, mag0)
+
+
 def test_fusion_cases_and_wrapping():
     kwargs = dict(alpha=0.8, beta=0.2, lam=0.35)
     mask = jnp.ones(3, bool)
@@ -115,10 +123,10 @@ def test_step_length_is_tau_times_root_of_the_swing():
     t = np.arange(1000) / fs
     acc = np.stack([np.zeros(1000), np.zeros(1000), G + amplitude * np.cos(2 * np.pi * cadence * t)], axis=1)
     steps = detect_steps(acc, fs=fs, cutoff_hz=8.0)
-    lengths = np.asarray(step_lengths(steps, tau=0.5))[np.asarray(steps.mask)]
+    lengths = np.asarray(Power(tau=0.5)(steps))[np.asarray(steps.mask)]
     # Full swing 2A within every step after the first (the 8 Hz filter passes 2 Hz with < 0.1 % loss).
     np.testing.assert_allclose(lengths[1:], 0.5 * np.sqrt(2 * amplitude), rtol=2e-3)
-    weinberg = np.asarray(step_lengths(steps, tau=0.5, exponent=0.25))[np.asarray(steps.mask)]
+    weinberg = np.asarray(Power(tau=0.5, exponent=0.25)(steps))[np.asarray(steps.mask)]
     np.testing.assert_allclose(weinberg[1:], 0.5 * (2 * amplitude) ** 0.25, rtol=2e-3)
 
 
@@ -189,7 +197,7 @@ def test_recordings_the_pipeline_cannot_use_raise_clear_errors():
     with pytest.raises(ValueError, match="no walk phase"):
         run(no_walk)
     with pytest.raises(ValueError, match="no steps were detected"):
-        run(recording, PdrParams(threshold_mps2=50.0))
+        run(recording, PdrParams(steps=StepDetection(threshold_mps2=50.0)))
 
 
 def test_new_parameter_values_do_not_recompile(monkeypatch):
@@ -209,7 +217,45 @@ def test_new_parameter_values_do_not_recompile(monkeypatch):
     )
     recording, _ = simulate(Scenario(calibration_s=10.0, still_s=2.0, walk_s=20.0), key=jr.PRNGKey(7))
     run(recording, scheme="online")
-    run(recording, PdrParams(tau=0.3, alpha=0.6, beta=0.4, lam=0.2, threshold_mps2=0.3), scheme="online")
+    run(recording, OTHER_VALUES, scheme="online")
+
+
+OTHER_VALUES = PdrParams(
+    steps=StepDetection(threshold_mps2=0.3),
+    length=Power(tau=0.3),
+    fusion=Eq33(alpha=0.6, beta=0.4, lam=0.2),
+)
+
+
+def test_the_jitted_pipeline_traces_once_for_any_parameter_values():
+    """Numbers in the parameter tree are arrays: a new value is traced, not compiled in (a Python
+    float would be static under ``eqx.filter_jit`` and compile once per value)."""
+    recording, _ = simulate(Scenario(calibration_s=10.0, still_s=2.0, walk_s=20.0), key=jr.PRNGKey(7))
+    closed_loop = eqx.filter_jit(
+        eqx.debug.assert_max_traces(
+            lambda r, p: run(r, p, scheme="initial").closed_loop_percent, max_traces=1
+        )
+    )
+    first, second = closed_loop(recording, PdrParams()), closed_loop(recording, OTHER_VALUES)
+    assert np.isfinite([first, second]).all() and float(first) != float(second)
+    # Another strategy is another structure, hence (only then) another trace.
+    with pytest.raises(RuntimeError, match="traced"):
+        closed_loop(recording, PdrParams(length=Kim()))
+
+
+def test_stage_modules_check_their_values_and_name_the_field():
+    with pytest.raises(ValueError, match=r"Eq33: alpha must be ≥ 0"):
+        Eq33(alpha=-1.0)
+    with pytest.raises(ValueError, match="alpha and beta must not both be 0"):
+        Eq33(alpha=0.0, beta=0.0)
+    with pytest.raises(ValueError, match=r"Power: tau must be positive"):
+        Power(tau=0.0)
+    with pytest.raises(ValueError, match=r"StepDetection: min_interval_s"):
+        StepDetection(min_interval_s=-0.1)
+    with pytest.raises(TypeError, match="length must be a StepLength"):
+        PdrParams(length=0.7)
+    # Traced values are not checked (they pass through jit, vmap and grad).
+    assert float(jax.jit(lambda a: Eq33(alpha=a).alpha)(-1.0)) == -1.0
 
 
 def test_calibration_samples_keeps_all_or_an_even_subsample():

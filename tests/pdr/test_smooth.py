@@ -1,13 +1,23 @@
 """The smooth relaxation of the PDR pipeline: hard limit, closeness, gradients, batching."""
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import jax.random as jr
 import numpy as np
 import pytest
 
-from pdrjax.pdr import PdrParams, Relaxation, run, run_smooth
+from pdrjax._params import get_path, set_paths
+from pdrjax.pdr import (
+    STEP_LENGTH_MODELS,
+    Alignment,
+    Eq33,
+    PdrParams,
+    Power,
+    Robust,
+    StepDetection,
+    run,
+    run_smooth,
+)
 from pdrjax.sim import Scenario, simulate
 
 SHORT = Scenario(calibration_s=15.0, still_s=5.0, walk_s=60.0)
@@ -23,7 +33,7 @@ def walk():
 def test_zero_widths_reproduce_the_hard_pipeline(walk, scheme):
     recording, _ = walk
     hard = run(recording, scheme=scheme)
-    relaxed = run_smooth(recording, scheme=scheme, relaxation=Relaxation.hard())
+    relaxed = run_smooth(recording, PdrParams().hardened(), scheme=scheme)
     steps = np.asarray(hard.steps.index)[np.asarray(hard.steps.mask)]
     weight = np.asarray(relaxed.step_weight)
     np.testing.assert_array_equal(np.flatnonzero(weight), steps)
@@ -36,8 +46,9 @@ def test_zero_widths_reproduce_the_hard_pipeline(walk, scheme):
 @pytest.mark.parametrize("model", ["kim", "constant"])
 def test_zero_widths_reproduce_the_other_step_models(walk, model):
     recording, _ = walk
-    hard = run(recording, scheme="initial", step_model=model)
-    relaxed = run_smooth(recording, scheme="initial", relaxation=Relaxation.hard(), step_model=model)
+    params = PdrParams(length=STEP_LENGTH_MODELS[model]())
+    hard = run(recording, params, scheme="initial")
+    relaxed = run_smooth(recording, params.hardened(), scheme="initial")
     np.testing.assert_allclose(relaxed.distance_m, jnp.sum(hard.lengths_m), rtol=1e-12)
     np.testing.assert_allclose(relaxed.positions_m[-1], hard.positions_m[-1], atol=1e-9)
 
@@ -56,28 +67,28 @@ def test_default_widths_stay_close_to_the_hard_result(walk):
 
 
 NAMES = [
-    "tau",
-    "exponent",
-    "alpha",
-    "beta",
-    "lam",
-    "threshold_mps2",
-    "min_interval_s",
-    "bias_process_std_uT",
-    "bias_measurement_std_uT",
-    "tilt_gain",
+    "length.tau",
+    "length.exponent",
+    "fusion.alpha",
+    "fusion.beta",
+    "fusion.lam",
+    "steps.threshold_mps2",
+    "steps.min_interval_s",
+    "bias_filter.process_std_uT",
+    "bias_filter.measurement_std_uT",
+    "alignment.tilt_gain",
 ]
 
 
 def test_gradients_match_finite_differences(walk):
     recording, truth = walk
-    base = PdrParams(tilt_gain=0.02)
-    values = jnp.array([float(getattr(base, name)) for name in NAMES])
+    base = PdrParams(alignment=Alignment(tilt_gain=0.02))
+    values = jnp.array([float(get_path(base, name)) for name in NAMES])
     true_end = truth.position_m[jnp.flatnonzero(recording.walk)[-1], :2]
 
     @jax.jit
     def loss(v):
-        params = eqx.tree_at(lambda p: [getattr(p, name) for name in NAMES], base, list(v))
+        params = set_paths(base, dict(zip(NAMES, v, strict=True)))
         result = run_smooth(recording, params, scheme="online")
         # Final-position error: depends on every parameter (unlike the scale-blind closed-loop error).
         return jnp.sum((result.positions_m[-1] - true_end) ** 2)
@@ -90,15 +101,15 @@ def test_gradients_match_finite_differences(walk):
         fd = (loss(values + e) - loss(values - e)) / (2 * h)
         np.testing.assert_allclose(gradient[i], fd, rtol=1e-4, atol=1e-6 * float(loss(values)), err_msg=name)
     # The parameters that shape the walk most must matter.
-    assert abs(float(gradient[NAMES.index("tau")])) > 0
-    assert abs(float(gradient[NAMES.index("alpha")])) > 0
+    assert abs(float(gradient[NAMES.index("length.tau")])) > 0
+    assert abs(float(gradient[NAMES.index("fusion.alpha")])) > 0
 
 
 def test_closed_loop_error_is_blind_to_the_step_scale(walk):
     recording, _ = walk
 
     def loss(tau):
-        return run_smooth(recording, PdrParams(tau=tau), scheme="gyro_only").closed_loop_percent
+        return run_smooth(recording, PdrParams(length=Power(tau=tau)), scheme="gyro_only").closed_loop_percent
 
     np.testing.assert_allclose(jax.grad(loss)(0.28), 0.0, atol=1e-9)
 
@@ -106,23 +117,38 @@ def test_closed_loop_error_is_blind_to_the_step_scale(walk):
 def test_vmap_over_parameter_points_matches_a_loop(walk):
     recording, _ = walk
     taus, alphas = jnp.array([0.25, 0.3]), jnp.array([0.7, 0.9])
-    batched = jax.vmap(
-        lambda tau, alpha: run_smooth(recording, PdrParams(tau=tau, alpha=alpha, beta=1 - alpha)).positions_m[
-            -1
-        ]
-    )(taus, alphas)
-    hard = jax.vmap(lambda tau: run(recording, PdrParams(tau=tau)).closed_loop_percent)(taus)
+
+    def params(tau, alpha):
+        return PdrParams(length=Power(tau=tau), fusion=Eq33(alpha=alpha, beta=1 - alpha))
+
+    batched = jax.vmap(lambda tau, alpha: run_smooth(recording, params(tau, alpha)).positions_m[-1])(
+        taus, alphas
+    )
+    hard = jax.vmap(lambda tau: run(recording, params(tau, 0.8)).closed_loop_percent)(taus)
     for i in range(2):
-        params = PdrParams(tau=taus[i], alpha=alphas[i], beta=1 - alphas[i])
-        np.testing.assert_allclose(batched[i], run_smooth(recording, params).positions_m[-1], rtol=1e-9)
+        single = run_smooth(recording, params(taus[i], alphas[i])).positions_m[-1]
+        np.testing.assert_allclose(batched[i], single, rtol=1e-9)
         np.testing.assert_allclose(
-            hard[i], run(recording, PdrParams(tau=taus[i])).closed_loop_percent, rtol=1e-9
+            hard[i], run(recording, params(taus[i], 0.8)).closed_loop_percent, rtol=1e-9
         )
 
 
 def test_too_small_interval_window_raises(walk):
     recording, _ = walk
     with pytest.raises(ValueError, match="interval_window"):
-        run_smooth(recording, PdrParams(min_interval_s=2.0))
-    with pytest.raises(ValueError, match="step_model"):
-        run_smooth(recording, step_model="weinberg")
+        run_smooth(recording, PdrParams(steps=StepDetection(min_interval_s=2.0)))
+
+
+def test_robust_fusion_in_the_relaxed_pipeline(walk):
+    """With every width 0 the relaxed pipeline reproduces the exact one with the robust fusion too, and
+    the step-length parameters keep their gradients."""
+    recording, _ = walk
+    params = PdrParams(fusion=Robust())
+    hard = run(recording, params, scheme="online")
+    relaxed = run_smooth(recording, params.hardened(), scheme="online")
+    np.testing.assert_allclose(relaxed.positions_m[-1], hard.positions_m[-1], atol=1e-9)
+
+    def distance(tau):
+        return run_smooth(recording, set_paths(params, {"length.tau": tau}), scheme="online").distance_m
+
+    np.testing.assert_allclose(jax.grad(distance)(0.28), distance(0.28) / 0.28, rtol=1e-9)

@@ -1,0 +1,76 @@
+"""What every parameter Module shares: numbers stored as arrays, checks of concrete values, dotted paths.
+
+A stage's parameters live in one `eqx.Module` with one default each (`pdrjax.pdr.StepDetection`,
+`pdrjax.pdr.Eq33`, `pdrjax.magnetics.ResidualBiasFilter`, …). Its numeric fields use `number` so that
+they are arrays (traced by ``eqx.filter_jit``: a new value never recompiles), and its ``__check_init__``
+uses `require`, which looks only at concrete values so that traced ones (under jit, vmap, grad) pass.
+A parameter is named by its dotted path in the tree (``"fusion.alpha"``), everywhere: grids, fits,
+configuration and results tables.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, ArrayLike
+
+from pdrjax._platform import is_traced
+
+__all__ = ["get_path", "number", "require", "set_paths"]
+
+
+def _as_array(value: ArrayLike) -> Array:
+    return jnp.asarray(value)
+
+
+def number(default: float):
+    """A numeric Module field with this default, stored as an array."""
+    return eqx.field(default=default, converter=_as_array)
+
+
+def require(module: eqx.Module, name: str, condition, expected: str) -> None:
+    """Raise a ValueError naming the Module, the field and its value unless ``condition(value)`` holds;
+    traced values are not checked."""
+    value = getattr(module, name)
+    if is_traced(value):
+        return
+    if not bool(np.all(condition(np.asarray(value)))):
+        raise ValueError(f"{type(module).__name__}: {name} must be {expected}, got {np.asarray(value)!r}")
+
+
+def _fields(node) -> list[str]:
+    return sorted(f for f in getattr(type(node), "__dataclass_fields__", {}) if not f.startswith("_"))
+
+
+def get_path(tree: eqx.Module, path: str):
+    """The value at a dotted path (``"fusion.alpha"``); a clear error names the fields that exist."""
+    node = tree
+    for part in path.split("."):
+        if not hasattr(node, part) or part not in _fields(node):
+            raise ValueError(
+                f"{path!r}: {type(node).__name__} has no field {part!r} (fields: {', '.join(_fields(node))})"
+            )
+        node = getattr(node, part)
+    return node
+
+
+def set_paths(tree: eqx.Module, values: Mapping[str, ArrayLike], *, dtype=None) -> eqx.Module:
+    """``tree`` with the scalar parameters at the dotted paths replaced (as arrays of ``dtype``)."""
+    for path, value in values.items():
+        old = get_path(tree, path)
+        scalar = isinstance(old, float | int) or (hasattr(old, "shape") and np.shape(old) == ())
+        if not scalar or isinstance(old, bool):
+            raise ValueError(f"{path!r} is not a scalar parameter (it is a {type(old).__name__})")
+        parts = path.split(".")
+
+        def where(node, parts=parts):
+            for part in parts:
+                node = getattr(node, part)
+            return node
+
+        new = jnp.asarray(value, jnp.asarray(old).dtype if dtype is None else dtype)
+        tree = eqx.tree_at(where, tree, new)
+    return tree
