@@ -1,20 +1,31 @@
-"""Figures of a study (matplotlib, written to files; the Agg backend, no display needed)."""
+"""Figures of a study (matplotlib), returned rather than written, so that they work in a notebook.
+
+Each figure function draws on a new :class:`matplotlib.figure.Figure` (or into the axes given as ``ax=``)
+and returns that figure: in a notebook, ``fig = trajectories_figure(results, truth)`` shows it; to write it
+to a file, ``save_figure(fig, "out.png")``. Nothing here sets a matplotlib backend or touches pyplot's
+state: a figure made with ``Figure(...)`` needs no backend to be drawn or saved, and it is never added to
+pyplot's list of figures (so it needs no closing).
+"""
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
+from matplotlib.axes import Axes
+from matplotlib.figure import Figure
 
 from pdrjax.study.files import atomic_write
 
-__all__ = ["calibration_figure", "error_distribution_figure", "sweep_figure", "trajectories_figure"]
+__all__ = [
+    "calibration_figure",
+    "error_distribution_figure",
+    "save_figure",
+    "sweep_figure",
+    "trajectories_figure",
+]
 
 _COLORS = {
     "uncalibrated": "tab:red",
@@ -25,37 +36,63 @@ _COLORS = {
 }
 
 
-def _save(fig, path: Path) -> Path:
+def save_figure(fig: Figure, path: str | Path) -> Path:
+    """Write ``fig`` to ``path`` atomically (dpi 120, tight bounding box), creating the parent folders.
+
+    The figure is left open: a ``Figure`` made without pyplot needs no closing, and a pyplot figure
+    belongs to its caller.
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    try:
-        return atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=120, bbox_inches="tight"))
-    finally:
-        plt.close(fig)
+    return atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=120, bbox_inches="tight"))
 
 
-def calibration_figure(recording, fit, path: str | Path) -> Path:
-    """The calibration-phase magnetometer samples before and after the ellipsoid correction (paper fig. 2)."""
+def _figure_and_axes(ax: Axes | None, figsize: tuple[float, float]) -> tuple[Figure, Axes]:
+    """The figure and axes to draw on: the given axes and their figure, or a new figure with one axes."""
+    if ax is not None:
+        return ax.figure, ax
+    fig = Figure(figsize=figsize)
+    return fig, fig.subplots()
+
+
+def calibration_figure(recording, fit, *, ax: Sequence[Axes] | None = None) -> Figure:
+    """The calibration-phase magnetometer samples before and after the ellipsoid correction (paper fig. 2).
+
+    Three panels (x–y, x–z, y–z): ``ax`` is ``None`` (a new figure) or a sequence of three axes.
+    """
     mask = np.asarray(recording.calibration & recording.valid)
     raw = np.asarray(recording.mag)[mask]
     corrected = np.asarray(fit.correct(recording.mag))[mask]
-    fig, axes = plt.subplots(1, 3, figsize=(12, 4))
-    for ax, (i, j) in zip(axes, [(0, 1), (0, 2), (1, 2)], strict=True):
-        ax.plot(raw[:, i], raw[:, j], ".", ms=1.5, color="tab:red", label="raw")
-        ax.plot(corrected[:, i], corrected[:, j], ".", ms=1.5, color="tab:green", label="calibrated")
-        ax.set_xlabel(f"m_{'xyz'[i]} (µT)")
-        ax.set_ylabel(f"m_{'xyz'[j]} (µT)")
-        ax.set_aspect("equal", adjustable="datalim")
-        ax.grid(alpha=0.3)
+    if ax is None:
+        fig = Figure(figsize=(12, 4))
+        axes = list(fig.subplots(1, 3))
+        own = True
+    else:
+        axes = list(ax)
+        if len(axes) != 3:
+            raise ValueError(f"calibration_figure: ax must be three axes, got {len(axes)}")
+        fig = axes[0].figure
+        own = False
+    for panel, (i, j) in zip(axes, [(0, 1), (0, 2), (1, 2)], strict=True):
+        panel.plot(raw[:, i], raw[:, j], ".", ms=1.5, color="tab:red", label="raw")
+        panel.plot(corrected[:, i], corrected[:, j], ".", ms=1.5, color="tab:green", label="calibrated")
+        panel.set_xlabel(f"m_{'xyz'[i]} (µT)")
+        panel.set_ylabel(f"m_{'xyz'[j]} (µT)")
+        panel.set_aspect("equal", adjustable="datalim")
+        panel.grid(alpha=0.3)
     axes[0].legend(markerscale=6)
     field = float(fit.field)
-    fig.suptitle(f"Calibration phase: raw vs corrected (|B| fitted {field:.1f} µT)")
-    return _save(fig, path)
+    title = f"Calibration phase: raw vs corrected (|B| fitted {field:.1f} µT)"
+    if own:
+        fig.suptitle(title)
+    else:
+        axes[1].set_title(title)  # not our figure: the middle panel's title, not a suptitle
+    return fig
 
 
-def trajectories_figure(results: Mapping[str, object], truth, path: str | Path) -> Path:
+def trajectories_figure(results: Mapping[str, object], truth, *, ax: Axes | None = None) -> Figure:
     """Dead-reckoned tracks of each scheme beside the true track (paper fig. 4)."""
-    fig, ax = plt.subplots(figsize=(6, 6))
+    fig, ax = _figure_and_axes(ax, (6, 6))
     position = np.asarray(truth.position_m)
     walking = np.asarray(truth.step_index)[np.asarray(truth.step_mask)]
     span = slice(walking[0], walking[-1] + 1) if walking.size else slice(None)
@@ -71,20 +108,21 @@ def trajectories_figure(results: Mapping[str, object], truth, path: str | Path) 
     ax.set_aspect("equal", adjustable="datalim")
     ax.grid(alpha=0.3)
     ax.legend(title="scheme (closed-loop error)", fontsize=8)
-    return _save(fig, path)
+    return fig
 
 
 def error_distribution_figure(
     table: pd.DataFrame,
-    path: str | Path,
+    *,
     metric: str = "closed_loop_percent",
     paper: Mapping[str, float] | None = None,
-) -> Path:
+    ax: Axes | None = None,
+) -> Figure:
     """Distribution of ``metric`` per scheme over the walks (first parameter point), with the paper's values."""
     first = table[table["point"] == table["point"].min()]
     schemes = list(dict.fromkeys(first["scheme"]))
     data = [first.loc[first["scheme"] == s, metric].to_numpy(float) for s in schemes]
-    fig, ax = plt.subplots(figsize=(6, 4))
+    fig, ax = _figure_and_axes(ax, (6, 4))
     ax.boxplot(data, showfliers=True)
     ax.set_xticks(range(1, len(schemes) + 1), schemes)
     for k, scheme in enumerate(schemes, start=1):
@@ -104,16 +142,20 @@ def error_distribution_figure(
     ax.grid(alpha=0.3, which="both")
     if paper:
         ax.legend()
-    return _save(fig, path)
+    return fig
 
 
 def sweep_figure(
-    summary: pd.DataFrame, parameter: str, path: str | Path, metric_label: str = "closed-loop error (%)"
-) -> Path:
+    summary: pd.DataFrame,
+    parameter: str,
+    *,
+    metric_label: str = "closed-loop error (%)",
+    ax: Axes | None = None,
+) -> Figure:
     """Median (line) and 95 % bootstrap CI of the median (band) of each scheme against a swept parameter."""
     if parameter not in summary:
         raise ValueError(f"sweep_figure: the summary has no column {parameter!r}")
-    fig, ax = plt.subplots(figsize=(6, 4))
+    fig, ax = _figure_and_axes(ax, (6, 4))
     for scheme, group in summary.groupby("scheme", sort=False):
         # Other swept parameters are averaged over (one line per scheme).
         g = group.groupby(parameter)[["median", "ci_low", "ci_high"]].mean().sort_index()
@@ -125,4 +167,4 @@ def sweep_figure(
     ax.set_yscale("log")
     ax.grid(alpha=0.3, which="both")
     ax.legend()
-    return _save(fig, path)
+    return fig

@@ -1,2 +1,0 @@
-# Residual-bias UKF noise levels (pdrjax.pdr.PdrParams defaults).
-{}
