@@ -6,7 +6,7 @@ What is measured (one run, same machine):
   with the schemes ``uncalibrated``, ``initial`` and ``online``: per chunk of C walks it simulates them
   (vmapped), runs the pipeline of every scheme on them (vmapped: ellipsoid fit, residual-bias UKF,
   alignment, gyro attitude, steps, fusion, dead reckoning) and scores every walk × scheme against the
-  truth (`pdrjax.pdr.evaluate`, on the host) into a table. Default scenario: the paper's 350 m lap at
+  truth (`pdrjax.evaluate.score_walk`, on the host) into a table. Default scenario: the paper's 350 m lap at
   100 Hz (30 s calibration, 2 s transition, 10 s still, 340 s walk window: 38 200 samples per walk).
   A warm-up call with the same chunk shapes compiles first; its time is printed separately, and the
   timed call then runs compiled code only. Reported as walks/s, all three schemes together.

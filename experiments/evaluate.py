@@ -8,7 +8,7 @@ usage:
 in ``data/ipin2023_track3``) is run with pdrjax's schemes and, beside them, with the phone's own fused
 orientation (Android's AHRS lines) driving the same steps and step lengths. Scores per log: closed-loop
 error (% of the landmark path), landmark RMSE and landmark RMSE after the best constant rotation
-(`pdrjax.study.landmarks`). ``--params`` reads the ``values`` of a fit saved by ``experiments/fit.py``;
+(`pdrjax.evaluate.landmarks`). ``--params`` reads the ``values`` of a fit saved by ``experiments/fit.py``;
 ``--set`` overrides single `PdrParams` fields. The IPIN defaults below (phone gyroscope trusted as
 delivered, gravity-aided tilt, declination of the IPIN 2023 site) are used unless overridden.
 
@@ -30,13 +30,14 @@ import jax
 import numpy as np
 import pandas as pd
 
+from pdrjax.evaluate import PhoneOrientation, drive_with_heading, score_landmarks, track_at_landmarks
 from pdrjax.io import load_ipin
 from pdrjax.pdr import PdrParams, run_schemes
 from pdrjax.sim import distort_recording
-from pdrjax.study.landmarks import drive_with_heading, score_landmarks, track_at_landmarks
 
 ROOT = Path(__file__).resolve().parent.parent
 SCHEMES = ("uncalibrated", "initial", "online", "gyro_only")
+PHONE = PhoneOrientation("phone_ahrs")  # Android's AHRS lines: a heading from magnetic north
 
 # The IPIN 2023 site (Nuremberg, 49.46 N, 11.11 E): magnetic declination ≈ +4° in 2023 (WMM2020).
 # Step threshold 0.6 m/s² and p = 1/4 as in the IPIN reference measurement (a hand-held phone sees more
@@ -85,11 +86,12 @@ def evaluate_ipin(
             key = jax.random.fold_in(jax.random.PRNGKey(distort_seed), number)
             recording, _, _ = distort_recording(recording, key=key)
         results = run_schemes(recording, params, schemes=schemes, max_steps=512, gyro_bias="none")
-        results["phone_ahrs"] = drive_with_heading(
+        phone = PHONE(recording, reference)
+        results[PHONE.name] = drive_with_heading(
             results[schemes[0]],
             recording,
-            reference.ahrs_t_s,
-            reference.ahrs_heading_rad,
+            phone.t_s,
+            phone.heading_rad,
             offset_rad=float(params.declination_rad),
         )
         for method, result in results.items():

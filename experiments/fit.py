@@ -32,7 +32,7 @@ from pdrjax.io import load_ipin
 from pdrjax.pdr import PdrParams
 from pdrjax.study import cross_validate, fit_pdr_params
 from pdrjax.study.files import atomic_write
-from pdrjax.study.landmarks import stack_recordings
+from pdrjax.types import stack_recordings
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -13,8 +13,9 @@ from pathlib import Path
 
 import numpy as np
 
+from pdrjax.evaluate import step_scores
 from pdrjax.io import load_ipol
-from pdrjax.pdr import detect_steps, step_scores
+from pdrjax.pdr import detect_steps
 
 
 def main(directory: Path | None = None) -> None:

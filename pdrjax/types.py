@@ -6,12 +6,16 @@ magnetic field, time axis first.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import equinox as eqx
+import jax
+import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
 from pdrjax.magnetics import MagneticErrors
 
-__all__ = ["Recording", "Truth"]
+__all__ = ["Recording", "Truth", "stack_recordings"]
 
 
 class Recording(eqx.Module):
@@ -38,6 +42,30 @@ class Recording(eqx.Module):
     still: Bool[Array, " T"]
     walk: Bool[Array, " T"]
     valid: Bool[Array, " T"]
+
+
+def stack_recordings(recordings: Sequence[Recording]) -> Recording:
+    """Batch recordings of different lengths (and rates) for ``jax.vmap``: each is padded at its end to
+    the longest, with ``valid``, ``walk``, ``still`` and ``calibration`` False on the padding."""
+    if not recordings:
+        raise ValueError("stack_recordings: no recordings given")
+    length = max(int(r.t.shape[0]) for r in recordings)
+
+    def pad(r: Recording) -> Recording:
+        extra = length - int(r.t.shape[0])
+
+        def grow(x):
+            if x.ndim == 0:
+                return x
+            widths = [(0, extra)] + [(0, 0)] * (x.ndim - 1)
+            # Masks are False on the padding; signals repeat their last sample (finite, inert).
+            if x.dtype == bool:
+                return jnp.pad(x, widths, constant_values=False)
+            return jnp.pad(x, widths, mode="edge")
+
+        return jax.tree.map(grow, r)
+
+    return jax.tree.map(lambda *xs: jnp.stack(xs), *[pad(r) for r in recordings])
 
 
 class Truth(eqx.Module):

@@ -1,41 +1,35 @@
-"""Scoring PDR on real recordings against timed landmarks (IPIN's POSI points), and the phone's own heading.
+"""Scoring PDR on real recordings against timed landmarks (IPIN's POSI points).
 
 A real recording has no trajectory truth, only landmarks reached at known times. The scores, as the IPIN
 reference measurement defines them:
 
 - **closed-loop error**: distance between the estimated positions at the first and the last landmark
   time, in % of the length of the polyline through the landmarks (the walked distance the log defines);
+  the ratio is `pdrjax.pdr.trajectory.closed_loop_percent`, the pipeline's own (see `pdrjax.evaluate`);
 - **landmark RMSE**: RMS distance between the estimated positions at the landmark times and the
   landmarks, with the track starting at the first landmark;
 - **aligned landmark RMSE**: the same after the best rotation of the track about its start (a constant
   heading offset removed, as trajectory alignment does), and that rotation.
 
-`drive_with_heading` replaces a result's headings by an external heading signal (the phone's fused
-orientation) while keeping its steps and step lengths, so that a comparison isolates the heading.
+The phone's own heading on the same steps (`pdrjax.evaluate.drive_with_heading`) is scored the same way.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from dataclasses import dataclass
 
-import equinox as eqx
-import jax
-import jax.numpy as jnp
 import numpy as np
 
+from pdrjax.evaluate.simulated import positions_at
 from pdrjax.pdr import PdrResult
-from pdrjax.pdr.metrics import positions_at
-from pdrjax.pdr.trajectory import closed_loop_error_percent, dead_reckon
+from pdrjax.pdr.trajectory import closed_loop_percent
 from pdrjax.types import Recording
 
 __all__ = [
     "LandmarkScores",
     "best_rotation",
-    "drive_with_heading",
     "landmark_sample_index",
     "score_landmarks",
-    "stack_recordings",
     "track_at_landmarks",
 ]
 
@@ -86,7 +80,7 @@ def score_landmarks(
     rmse = lambda e: float(np.sqrt(np.mean(np.sum((e - landmarks_m) ** 2, axis=1))))  # noqa: E731
     angle = best_rotation(estimate_m, landmarks_m)
     return LandmarkScores(
-        closed_loop_percent=100.0 * float(np.linalg.norm(estimate_m[-1] - estimate_m[0])) / length,
+        closed_loop_percent=float(closed_loop_percent(estimate_m[0], estimate_m[-1], length)),
         landmark_rmse_m=rmse(estimate_m),
         aligned_rmse_m=rmse(_rotate(estimate_m, angle)),
         alignment_deg=float(np.degrees(angle)),
@@ -95,62 +89,7 @@ def score_landmarks(
     )
 
 
-def drive_with_heading(
-    result: PdrResult,
-    recording: Recording,
-    heading_t_s: np.ndarray,
-    heading_rad: np.ndarray,
-    offset_rad: float = 0.0,
-) -> PdrResult:
-    """``result`` with its headings replaced by an external heading signal sampled at the step samples.
-
-    Args:
-        heading_t_s: ``(A,)`` times of the signal on the recording's clock.
-        heading_rad: ``(A,)`` heading, rad clockwise from north (interpolated after unwrapping).
-        offset_rad: added to the signal (e.g. the declination, for a magnetic-north heading).
-    """
-    t_steps = np.asarray(recording.t)[np.asarray(result.steps.index)]
-    unwrapped = np.unwrap(np.asarray(heading_rad, float))
-    heading = jnp.asarray(np.interp(t_steps, heading_t_s, unwrapped) + offset_rad, result.lengths_m.dtype)
-    start = jnp.zeros(2, result.lengths_m.dtype)
-    positions = dead_reckon(result.lengths_m, heading, result.steps.mask, start)
-    return eqx.tree_at(
-        lambda r: (r.heading_rad, r.positions_m, r.closed_loop_percent, r.fused),
-        result,
-        (
-            heading,
-            positions,
-            closed_loop_error_percent(positions, result.lengths_m, result.steps.mask, start),
-            jnp.zeros_like(result.fused),
-        ),
-    )
-
-
 def landmark_sample_index(recording: Recording, landmark_t_s: np.ndarray) -> np.ndarray:
     """The sample index ``(K,)`` nearest each landmark time."""
     t = np.asarray(recording.t)
     return np.clip(np.searchsorted(t, np.asarray(landmark_t_s, float)), 0, t.shape[0] - 1)
-
-
-def stack_recordings(recordings: Sequence[Recording]) -> Recording:
-    """Batch recordings of different lengths (and rates) for ``jax.vmap``: each is padded at its end to
-    the longest, with ``valid``, ``walk``, ``still`` and ``calibration`` False on the padding."""
-    if not recordings:
-        raise ValueError("stack_recordings: no recordings given")
-    length = max(int(r.t.shape[0]) for r in recordings)
-
-    def pad(r: Recording) -> Recording:
-        extra = length - int(r.t.shape[0])
-
-        def grow(x):
-            if x.ndim == 0:
-                return x
-            widths = [(0, extra)] + [(0, 0)] * (x.ndim - 1)
-            # Masks are False on the padding; signals repeat their last sample (finite, inert).
-            if x.dtype == bool:
-                return jnp.pad(x, widths, constant_values=False)
-            return jnp.pad(x, widths, mode="edge")
-
-        return jax.tree.map(grow, r)
-
-    return jax.tree.map(lambda *xs: jnp.stack(xs), *[pad(r) for r in recordings])

@@ -1,7 +1,9 @@
 """Phone heading against motion capture: aligning the capture with the phone, and scoring a heading.
 
 Built for the Tyrex texting walks (`pdrjax.io.load_tyrex`: a Nexus 5 held flat in front of the walker,
-Qualisys capture of a rigid body on the phone), but the steps take plain arrays too.
+Qualisys capture of a rigid body on the phone), but every step here takes plain arrays; the Tyrex adapter
+(`align_tyrex`, the pairing with calibration folders, `evaluate_walk`) is `pdrjax.evaluate.tyrex`, the
+estimators scored are in `pdrjax.evaluate.estimators`.
 
 **Frames.** The capture gives, per frame, the rotation ``R_mocap`` from the rigid body's axes to the
 capture world (z up, yaw origin the room's). The rigid body's axes are not exactly the phone's: a fixed
@@ -49,14 +51,12 @@ import numpy as np
 
 from pdrjax import geometry
 from pdrjax.io.streams import resample
-from pdrjax.io.tyrex import calibrated_gyro
 from pdrjax.pdr.heading import gyro_attitude
 
 __all__ = [
     "HeadingScore",
     "MocapAlignment",
     "align_mocap",
-    "align_tyrex",
     "estimate_time_alignment",
     "fit_body_alignment",
     "gyro_only_attitude",
@@ -568,49 +568,13 @@ def align_mocap(
     )
 
 
-def align_tyrex(recording, reference, *, warmup_s: float = 5.0, sync: str = "file") -> MocapAlignment:
-    """`align_mocap` for a `pdrjax.io.load_tyrex` walk: the gyroscope is ``recording.gyr`` minus Android's
-    drift estimate (the benchmark's gyroscope-calibrated stream), the span is where the recording and the
-    rotation vector (when present) both have data.
-
-    Args:
-        recording: the walk's `pdrjax.types.Recording` (uniform clock).
-        reference: its `pdrjax.io.TyrexReference`, with ``mocap``.
-        warmup_s, sync: as in `align_mocap`.
-    """
-    mocap = reference.mocap
-    if mocap is None:
-        raise ValueError(
-            f"align_tyrex: {reference.name} has no motion capture (qualisys/{reference.name}.mat)"
-        )
-    t = _np(recording.t)
-    span = [float(t[0]), float(t[-1])]
-    if reference.rotation_vector is not None:
-        span = [
-            max(span[0], float(reference.rotation_vector.t_s[0])),
-            min(span[1], float(reference.rotation_vector.t_s[-1])),
-        ]
-    return align_mocap(
-        t,
-        calibrated_gyro(recording, reference),
-        mocap.t_s,
-        mocap.rotation,
-        mocap.tracked,
-        time_alignment_s=mocap.time_alignment_s,
-        span_s=(span[0], span[1]),
-        acc=_np(recording.acc),
-        warmup_s=warmup_s,
-        sync=sync,
-    )
-
-
 def gyro_only_attitude(
     alignment: MocapAlignment, t_gyro: np.ndarray, gyro: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
     """The gyroscope-only reference: `integrate_gyro` from the reference attitude at the first scored frame.
 
     Args:
-        alignment: from `align_mocap` / `align_tyrex`.
+        alignment: from `align_mocap` / `pdrjax.evaluate.align_tyrex`.
         t_gyro, gyro: ``(T,)`` uniform phone times, s, and ``(T, 3)`` bias-corrected rates, rad/s.
 
     Returns:
@@ -626,7 +590,7 @@ def score_heading(alignment: MocapAlignment, t_est: np.ndarray, attitude: np.nda
     """Heading errors of an attitude estimate against the capture (see the module docstring).
 
     Args:
-        alignment: from `align_mocap` / `align_tyrex`.
+        alignment: from `align_mocap` / `pdrjax.evaluate.align_tyrex`.
         t_est: ``(N,)`` estimate times on the phone clock, s, increasing.
         attitude: ``(N, 4)`` body-to-world quaternions (scalar first) or ``(N, 3, 3)`` rotation matrices,
             in any z-up world (a constant yaw away from the capture's).

@@ -1,15 +1,14 @@
-"""Scores of a PDR result: trajectory, heading, step detection and step length.
+"""Scores of a PDR result against the simulator's truth: trajectory, heading, steps and step length.
 
 The paper scores a walk by its closed-loop error (`pdrjax.pdr.closed_loop_error_percent`): the distance
 from the end point back to the start in % of the distance walked. That metric is blind to a constant
 heading offset and to a global step-scale error (a rotated or scaled closed loop is still closed), so
-`evaluate` reports the errors against the truth beside it: the final-position error, the absolute
+`score_walk` reports the errors against the truth beside it: the final-position error, the absolute
 trajectory error (ATE: RMS of the time-aligned position errors; against landmarks, with `positions_at`),
-the heading RMSE, step precision,
-recall and F1, and the step-length errors of the matched steps.
+the heading RMSE, step precision, recall and F1 (`pdrjax.evaluate.steps`), and the step-length errors of
+the matched steps.
 
-The trajectory and heading metrics are JAX functions (usable as fitting losses, e.g. with
-`run_smooth`); event matching is discrete and runs in NumPy.
+The trajectory and heading metrics are JAX functions (usable as fitting losses, e.g. with `run_smooth`).
 """
 
 from __future__ import annotations
@@ -20,18 +19,10 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Bool, Float
 
+from pdrjax.evaluate.steps import StepScores, match_events
 from pdrjax.geometry import angle_diff
 
-__all__ = [
-    "Metrics",
-    "StepScores",
-    "absolute_trajectory_error",
-    "evaluate",
-    "heading_rmse",
-    "match_events",
-    "positions_at",
-    "step_scores",
-]
+__all__ = ["Metrics", "absolute_trajectory_error", "heading_rmse", "positions_at", "score_walk"]
 
 
 def absolute_trajectory_error(
@@ -80,93 +71,9 @@ def heading_rmse(
     return jnp.sqrt(jnp.sum(error**2 * weights) / jnp.maximum(jnp.sum(weights), 1.0))
 
 
-def match_events(
-    detected_s: ArrayLike, truth_s: ArrayLike, tolerance_s: float = 0.25
-) -> tuple[np.ndarray, np.ndarray]:
-    """One-to-one matching of detected to true event times within ``±tolerance_s``.
-
-    Detections are taken in time order, each to the nearest unmatched true event within the tolerance
-    (the rule of the IPOL heel-strike scoring). Returns the index pairs ``(detected_index, truth_index)``.
-    """
-    detected = np.asarray(detected_s, float).ravel()
-    truth = np.asarray(truth_s, float).ravel()
-    # Plain Python over sorted lists: a scan with a moving lower bound, far faster than NumPy calls per
-    # detection for the few hundred events of a walk.
-    truth_order = np.argsort(truth, kind="stable")
-    times = truth[truth_order].tolist()
-    used = [False] * len(times)
-    lowest = 0
-    pairs = []
-    for i in np.argsort(detected, kind="stable").tolist():
-        d = float(detected[i])
-        while lowest < len(times) and d - times[lowest] > tolerance_s:
-            lowest += 1  # too early for this detection, hence for every later one
-        best, best_gap = -1, np.inf
-        j = lowest
-        while j < len(times) and times[j] - d <= tolerance_s:
-            gap = abs(times[j] - d)
-            if not used[j] and gap < best_gap:
-                best, best_gap = j, gap
-            j += 1
-        if best >= 0:
-            used[best] = True
-            pairs.append((i, int(truth_order[best])))
-    if not pairs:
-        return np.zeros(0, int), np.zeros(0, int)
-    detected_index, truth_index = np.array(pairs).T
-    return detected_index, truth_index
-
-
-@dataclass(frozen=True)
-class StepScores:
-    """Step detection scored against true events (`step_scores`)."""
-
-    precision: float
-    recall: float
-    f1: float
-    true_positives: int
-    false_positives: int
-    false_negatives: int
-
-
-def step_scores(
-    detected_s: ArrayLike,
-    truth_s: ArrayLike,
-    *,
-    tolerance_s: float = 0.25,
-    window_s: tuple[float, float] | None = None,
-) -> StepScores:
-    """Precision, recall and F1 of detected step times against true ones (`match_events`).
-
-    ``window_s = (start, end)`` scores only true events inside it and detections within the tolerance
-    of it (so that a detection just outside a labelled bout is not a false positive).
-    """
-    detected = np.asarray(detected_s, float).ravel()
-    truth = np.asarray(truth_s, float).ravel()
-    if window_s is not None:
-        start, end = window_s
-        truth = truth[(truth >= start) & (truth <= end)]
-        detected = detected[(detected >= start - tolerance_s) & (detected <= end + tolerance_s)]
-    matched = match_events(detected, truth, tolerance_s)[0].size
-    return _scores(matched, detected.size, truth.size)
-
-
-def _scores(matched: int, detected: int, truth: int) -> StepScores:
-    precision = matched / max(detected, 1)
-    recall = matched / max(truth, 1)
-    return StepScores(
-        precision=precision,
-        recall=recall,
-        f1=2 * precision * recall / max(precision + recall, 1e-12),
-        true_positives=matched,
-        false_positives=detected - matched,
-        false_negatives=truth - matched,
-    )
-
-
 @dataclass(frozen=True)
 class Metrics:
-    """All scores of one PDR run against the truth (`evaluate`). Distances in m, angles in rad."""
+    """All scores of one PDR run against the truth (`score_walk`). Distances in m, angles in rad."""
 
     closed_loop_percent: float
     final_error_m: float
@@ -178,7 +85,7 @@ class Metrics:
     steps: StepScores
 
 
-def evaluate(result, recording, truth, *, tolerance_s: float = 0.25) -> Metrics:
+def score_walk(result, recording, truth, *, tolerance_s: float = 0.25) -> Metrics:
     """Score a `PdrResult` of ``recording`` against its simulator `Truth`.
 
     Positions after each detected step are compared with the true position at that step's sample (the
@@ -216,5 +123,5 @@ def evaluate(result, recording, truth, *, tolerance_s: float = 0.25) -> Metrics:
         distance_error_percent=100.0 * (distance - true_distance) / max(true_distance, 1e-9),
         step_length_mae_m=float(np.mean(np.abs(length_error))) if length_error.size else float("nan"),
         step_length_bias_m=float(np.mean(length_error)) if length_error.size else float("nan"),
-        steps=_scores(int(det_idx.size), int(detected_times.size), int(true_times.size)),
+        steps=StepScores.from_counts(int(det_idx.size), int(detected_times.size), int(true_times.size)),
     )

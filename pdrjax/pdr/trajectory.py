@@ -5,7 +5,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Bool, Float
 
-__all__ = ["closed_loop_error_percent", "dead_reckon"]
+__all__ = ["closed_loop_error_percent", "closed_loop_percent", "dead_reckon"]
 
 
 def dead_reckon(
@@ -35,5 +35,14 @@ def closed_loop_error_percent(
     closed), which is why trajectory errors against the truth are reported beside it.
     """
     distance = jnp.sum(jnp.where(mask, lengths_m, 0.0))
-    gap = jnp.linalg.norm(positions_m[-1] - jnp.asarray(start_m))
-    return 100.0 * gap / jnp.maximum(distance, 1e-9)
+    return closed_loop_percent(start_m, positions_m[-1], distance)
+
+
+def closed_loop_percent(
+    start_m: Float[ArrayLike, "2"], end_m: Float[ArrayLike, "2"], distance_m: Float[ArrayLike, ""]
+) -> Float[Array, ""]:
+    """Distance between a start and an end point in % of a distance walked: the closed-loop ratio that
+    `closed_loop_error_percent` and `pdrjax.evaluate.score_landmarks` both report (with their own points
+    and distances, see `pdrjax.evaluate`)."""
+    gap = jnp.linalg.norm(jnp.asarray(end_m) - jnp.asarray(start_m))
+    return 100.0 * gap / jnp.maximum(distance_m, 1e-9)

@@ -32,8 +32,9 @@ import jax.random as jr
 import numpy as np
 import pandas as pd
 
+from pdrjax.evaluate import score_walk
 from pdrjax.magnetics.ellipsoid import FitResult
-from pdrjax.pdr import FUSIONS, SCHEMES, PdrParams, evaluate, run_schemes
+from pdrjax.pdr import FUSIONS, SCHEMES, PdrParams, run_schemes
 from pdrjax.sim import Scenario, simulate
 from pdrjax.study.files import atomic_write
 from pdrjax.study.provenance import provenance
@@ -154,7 +155,7 @@ def _score(out: dict, recording, truth) -> dict[str, float]:
         closed_loop_percent=out["closed_loop_percent"],
         steps=SimpleNamespace(index=out["index"], times=out["times"], mask=out["mask"]),
     )
-    metrics = evaluate(result, recording, truth)
+    metrics = score_walk(result, recording, truth)
     code = int(out["fit_code"])
     row = {k: v for k, v in vars(metrics).items() if k != "steps"}
     row.update(

@@ -1,21 +1,20 @@
-"""Landmark scoring, the external-heading baseline, batching, the known-distortion tool, gyro_bias."""
+"""Landmark scoring, the external-heading baseline, the known-distortion tool, the gyro-bias source."""
 
 import jax.numpy as jnp
 import jax.random as jr
 import numpy as np
 import pytest
 
-from pdrjax.magnetics import MagneticErrors
-from pdrjax.pdr import run
-from pdrjax.sim import Scenario, distort_recording, simulate
-from pdrjax.study.landmarks import (
+from pdrjax.evaluate import (
     best_rotation,
     drive_with_heading,
     landmark_sample_index,
     score_landmarks,
-    stack_recordings,
     track_at_landmarks,
 )
+from pdrjax.magnetics import MagneticErrors
+from pdrjax.pdr import Alignment, FactoryCalibrated, PdrParams, closed_loop_error_percent, dead_reckon, run
+from pdrjax.sim import Scenario, distort_recording, simulate
 
 
 @pytest.fixture(scope="module")
@@ -49,6 +48,23 @@ def test_best_rotation_and_scores_known_answer():
         score_landmarks(open_track[:1], landmarks[:1])
 
 
+def test_landmark_closed_loop_is_the_pipelines_ratio():
+    # Three steps of 3, 4 and 5 m north, east, south: the end point misses the start by √20 m of 12 m.
+    lengths = jnp.array([3.0, 4.0, 5.0, 0.0])
+    heading = jnp.array([0.0, np.pi / 2, np.pi, 0.0])
+    mask = jnp.array([True, True, True, False])
+    start = jnp.zeros(2)
+    positions = dead_reckon(lengths, heading, mask, start)
+    pipeline = float(closed_loop_error_percent(positions, lengths, mask, start))
+    assert pipeline == pytest.approx(100.0 * np.sqrt(20.0) / 12.0, rel=1e-12)
+    # The same track at landmarks along it (path length 12 m) scores the same closed loop.
+    track = np.concatenate([np.zeros((1, 2)), np.asarray(positions)[:3]])
+    assert score_landmarks(track, track).closed_loop_percent == pytest.approx(pipeline, rel=1e-12)
+    # Against other landmarks of the same path length, only the track's own end points matter.
+    square = np.array([[0.0, 0.0], [0.0, 3.0], [3.0, 3.0], [3.0, 0.0]]) * 12.0 / 9.0
+    assert score_landmarks(track, square).closed_loop_percent == pytest.approx(pipeline, rel=1e-12)
+
+
 def test_drive_with_heading_reproduces_and_rotates(walk):
     recording, _, result = walk
     mask = np.asarray(result.steps.mask)
@@ -76,22 +92,6 @@ def test_track_at_landmarks_starts_at_the_first_landmark(walk):
     assert score_landmarks(track, truth_xy).landmark_rmse_m < 5.0
 
 
-def test_stack_recordings_pads_with_invalid_samples(walk):
-    recording, _, _ = walk
-    short = type(recording)(
-        **{
-            k: getattr(recording, k)[:1000] if k != "fs" else recording.fs
-            for k in recording.__dataclass_fields__
-        }
-    )
-    batch = stack_recordings([recording, short])
-    assert batch.acc.shape == (2, recording.t.shape[0], 3)
-    assert not bool(batch.valid[1, 1000:].any()) and not bool(batch.walk[1, 1000:].any())
-    np.testing.assert_array_equal(batch.acc[1, :1000], short.acc)
-    with pytest.raises(ValueError, match="no recordings"):
-        stack_recordings([])
-
-
 def test_distort_recording_known_answer(walk):
     recording, _, _ = walk
     identity = MagneticErrors.identity(dtype=recording.mag.dtype)
@@ -104,9 +104,10 @@ def test_distort_recording_known_answer(walk):
     assert float(jnp.abs(drift[:first_walk]).max()) == 0.0 and float(jnp.abs(drift[-1]).max()) > 0.0
 
 
-def test_gyro_bias_none_keeps_the_gyroscope_as_delivered(walk):
+def test_factory_calibrated_keeps_the_gyroscope_as_delivered(walk):
     recording, _, result = walk
-    # A constant 0.01 rad/s on the vertical axis everywhere: "still" removes it, "none" integrates it.
+    # A constant 0.01 rad/s on the vertical axis everywhere: StillPhaseMean removes it, FactoryCalibrated
+    # integrates it.
     shifted = type(recording)(
         **{
             **{k: getattr(recording, k) for k in recording.__dataclass_fields__},
@@ -114,8 +115,9 @@ def test_gyro_bias_none_keeps_the_gyroscope_as_delivered(walk):
         }
     )
     removed = run(shifted, scheme="gyro_only")
-    kept = run(shifted, scheme="gyro_only", gyro_bias="none")
-    plain = run(recording, scheme="gyro_only", gyro_bias="none")  # the simulated sensor's own bias too
+    as_delivered = PdrParams(alignment=Alignment(gyro_bias=FactoryCalibrated()))
+    kept = run(shifted, as_delivered, scheme="gyro_only")
+    plain = run(recording, as_delivered, scheme="gyro_only")  # the simulated sensor's own bias too
     mask = np.asarray(result.steps.mask)
     np.testing.assert_allclose(
         np.asarray(removed.heading_rad)[mask], np.asarray(result.heading_rad)[mask], atol=1e-6
@@ -124,5 +126,3 @@ def test_gyro_bias_none_keeps_the_gyroscope_as_delivered(walk):
     duration = float(np.asarray(result.steps.times)[mask][-1] - np.asarray(result.steps.times)[mask][0])
     # Counter-clockwise rate lowers the clockwise heading by ≈ 0.01 rad/s × duration (less a tilt factor).
     assert 0.6 * 0.01 * duration < drift[-1] - drift[0] < 1.05 * 0.01 * duration
-    with pytest.raises(ValueError, match="gyro_bias must be one of"):
-        run(recording, scheme="gyro_only", gyro_bias="mean")

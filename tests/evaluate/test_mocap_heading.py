@@ -1,22 +1,13 @@
-"""pdrjax.study.mocap_heading and experiments/tyrex_heading.py: capture alignment and heading scores, on a
-synthetic capture with known answers and on the vendored 15 s Tyrex excerpt."""
-
-import sys
+"""pdrjax.evaluate.mocap and its Tyrex adapter pdrjax.evaluate.tyrex: capture alignment and heading scores,
+on a synthetic capture with known answers and on the vendored 15 s Tyrex excerpt (the ``tyrex`` fixture)."""
 
 import numpy as np
 import pytest
-from _paths import ROOT
 
 from pdrjax import geometry
-from pdrjax.io import load_tyrex
-from pdrjax.study import mocap_heading as mh
-
-sys.path.insert(0, str(ROOT / "experiments"))
-
-import tyrex_heading
-
-WALK = ROOT / "data" / "tyrex_walk_excerpt" / "android" / "Thibaud_Nexus5_NoDist_Texting"
-CALIBS = sorted((ROOT / "data" / "tyrex_calib_mag").glob("calib_mag_*"))
+from pdrjax.evaluate import PDRJAX_ESTIMATORS, GyroIntegration, PhoneOrientation, WalkContext
+from pdrjax.evaluate import mocap as mh
+from pdrjax.evaluate import tyrex as ty
 
 # Synthetic capture: frames 30 ms later on the phone clock than the given alignment says, rigid-body axes
 # 3° off the phone's, two untracked frames and one wrong pose.
@@ -143,14 +134,8 @@ def test_fit_rotation_recovers_a_rotation_from_noisy_vectors():
 # ------------------------------------------------------------------------------------ the Tyrex excerpt
 
 
-@pytest.fixture(scope="module")
-def excerpt():
-    recording, reference = load_tyrex(WALK, mocap=True, calibration=[], still=[], walk=[])
-    return recording, reference, mh.align_tyrex(recording, reference)
-
-
-def test_excerpt_alignment_matches_the_documented_lag(excerpt):
-    _, _, alignment = excerpt
+def test_excerpt_alignment_matches_the_documented_lag(tyrex):
+    alignment = tyrex.alignment
     # The file's alignment is ~28 ms late against the gyroscope (pdrjax.io.tyrex).
     assert alignment.lag_ms == pytest.approx(-28.0, abs=10.0)
     assert alignment.rate_mse_gyro < 0.2 * alignment.rate_mse_file
@@ -161,26 +146,29 @@ def test_excerpt_alignment_matches_the_documented_lag(excerpt):
     assert alignment.checks()["scored_frames"] == alignment.scored.sum() > 500
 
 
-def test_excerpt_gyro_only_and_rotation_vector_scores(excerpt):
-    recording, reference, alignment = excerpt
-    context = tyrex_heading.WalkContext("", np.zeros((0, 3)), None, None, alignment)
-    gyro = mh.score_heading(alignment, *tyrex_heading.gyro_only(recording, reference, context)).row()
+def test_excerpt_gyro_only_and_rotation_vector_scores(tyrex):
+    alignment = tyrex.alignment
+    context = WalkContext(alignment=alignment)
+    gyro = GyroIntegration()(tyrex.recording, tyrex.reference, context)
+    gyro = mh.score_heading(alignment, gyro.t_s, gyro.quat).row()
     assert gyro["rmse_deg"] < 3.0 and gyro["rmse_1s_deg"] < 3.0
-    rv = mh.score_heading(alignment, *tyrex_heading.rotation_vector(recording, reference, context)).row()
+    rv = PhoneOrientation()(tyrex.recording, tyrex.reference, context)
+    rv = mh.score_heading(alignment, rv.t_s, rv.quat).row()
     assert rv["rmse_deg"] < 5.0 and rv["n"] == alignment.scored.sum()
 
 
-def test_calibration_pairing_is_same_local_day():
-    assert [d.name for d in CALIBS] == [f"calib_mag_Nexus5_d{i}" for i in (1, 3, 4)]
+def test_calibration_pairing_is_same_local_day(tyrex):
+    calibs = tyrex.calibs
+    assert [d.name for d in calibs] == [f"calib_mag_Nexus5_d{i}" for i in (1, 3, 4)]
     # The two development walks' StartTime: Thibaud (2016-05-31) -> d1, Guillaume (2016-06-03) -> d3.
-    assert tyrex_heading.pick_calibration(1464686052, CALIBS) == (CALIBS[0], "")
-    assert tyrex_heading.pick_calibration(1464964630, CALIBS) == (CALIBS[1], "")
-    assert tyrex_heading.pick_calibration(1464000000, CALIBS)[1].startswith("no same-day")
+    assert ty.pick_calibration(1464686052, calibs) == (calibs[0], "")
+    assert ty.pick_calibration(1464964630, calibs) == (calibs[1], "")
+    assert ty.pick_calibration(1464000000, calibs)[1].startswith("no same-day")
 
 
-def test_fusion_runs_on_the_excerpt():
+def test_fusion_runs_on_the_excerpt(tyrex):
     pytest.importorskip("imufusion")
-    evaluation = tyrex_heading.evaluate_walk(WALK, CALIBS)
+    evaluation = ty.evaluate_walk(tyrex.walk, tyrex.calibs)
     rows = {row["method"]: row for row in evaluation.rows}
     assert list(rows) == ["rv", "fus_ell", "fus_rej", "gyro"]
     assert evaluation.checks["calib"] == "calib_mag_Nexus5_d1"
@@ -188,10 +176,8 @@ def test_fusion_runs_on_the_excerpt():
     assert rows["fus_ell"]["rmse_deg"] < 10.0 and rows["fus_rej"]["rmse_deg"] < 10.0
 
 
-def test_pdrjax_estimators_score_beside_the_references_on_the_excerpt():
-    evaluation = tyrex_heading.evaluate_walk(
-        WALK, CALIBS, {"gyro": tyrex_heading.gyro_only, **tyrex_heading.PDRJAX_ESTIMATORS}
-    )
+def test_pdrjax_estimators_score_beside_the_references_on_the_excerpt(tyrex):
+    evaluation = ty.evaluate_walk(tyrex.walk, tyrex.calibs, [GyroIntegration(), *PDRJAX_ESTIMATORS])
     rows = {row["method"]: row for row in evaluation.rows}
     assert list(rows) == ["gyro", "pdrjax_robust", "pdrjax_no_detection"]
     # pdrjax's rows cover every scored frame (gyro-only starts at the first one, so has one fewer); on

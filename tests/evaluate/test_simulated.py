@@ -6,15 +6,15 @@ import jax.random as jr
 import numpy as np
 import pytest
 
-from pdrjax.pdr import (
+from pdrjax.evaluate import (
     absolute_trajectory_error,
-    evaluate,
     heading_rmse,
     match_events,
     positions_at,
-    run,
+    score_walk,
     step_scores,
 )
+from pdrjax.pdr import run
 from pdrjax.sim import Scenario, simulate
 
 
@@ -57,9 +57,9 @@ def test_ate_and_heading_rmse_known_answers():
     assert np.isfinite(jax.grad(lambda e: absolute_trajectory_error(e, truth))(estimate + 0.1)).all()
 
 
-def test_evaluate_a_simulated_walk():
+def test_score_walk_on_a_simulated_walk():
     recording, truth = simulate(Scenario(calibration_s=15.0, still_s=5.0, walk_s=60.0), key=jr.PRNGKey(8))
-    metrics = evaluate(run(recording, scheme="gyro_only"), recording, truth)
+    metrics = score_walk(run(recording, scheme="gyro_only"), recording, truth)
     assert metrics.steps.f1 > 0.98
     assert abs(metrics.distance_error_percent) < 10.0
     assert 0.0 < metrics.step_length_mae_m < 0.1

@@ -4,8 +4,9 @@ import numpy as np
 import pytest
 from _paths import DATA
 
+from pdrjax.evaluate import step_scores
 from pdrjax.io import load_ipol
-from pdrjax.pdr import detect_steps, step_scores
+from pdrjax.pdr import detect_steps
 
 IPOL = DATA / "ipol_gait_lowback"
 TRIALS = ["1-1", "11-1", "13-5"]
