@@ -1,11 +1,12 @@
-# Primary config. Every group is validated against the structured schema of pdrjax.study.config.Config
-# (registered as "schema" by experiments/run.py): an unknown key or a wrong type fails at compose time.
+# Primary config. Every group is validated against the structured schema pdrjax.study.config.Config
+# (registered as "schema" by pdrjax.study.compose.register_schema): an unknown key or a wrong type fails
+# at compose time, also when added with "+". experiment.task picks the task (pdrjax.study.TASKS).
 defaults:
   - schema
   - sim: paper
   - magnetics: paper
-  - filter: paper
   - pdr: paper
+  - data: none
   - study: default
   - experiment: paper
   - _self_

@@ -10,6 +10,7 @@ configuration and results tables.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Mapping
 
 import equinox as eqx
@@ -19,7 +20,7 @@ from jaxtyping import Array, ArrayLike
 
 from pdrjax._platform import is_traced
 
-__all__ = ["get_path", "number", "require", "set_paths"]
+__all__ = ["flatten", "get_path", "number", "require", "set_paths"]
 
 
 def _as_array(value: ArrayLike) -> Array:
@@ -42,7 +43,16 @@ def require(module: eqx.Module, name: str, condition, expected: str) -> None:
 
 
 def _fields(node) -> list[str]:
-    return sorted(f for f in getattr(type(node), "__dataclass_fields__", {}) if not f.startswith("_"))
+    """The public dataclass fields of a Module (not its ClassVars such as a strategy's ``name``)."""
+    if not dataclasses.is_dataclass(node):
+        return []
+    return sorted(f.name for f in dataclasses.fields(node) if not f.name.startswith("_"))
+
+
+def _plain(value: Array):
+    """A scalar array as a Python number that prints as it was given (float32 0.8 as 0.8)."""
+    x = np.asarray(value)
+    return float(str(x)) if x.dtype == np.float32 else x.item()
 
 
 def get_path(tree: eqx.Module, path: str):
@@ -58,7 +68,8 @@ def get_path(tree: eqx.Module, path: str):
 
 
 def set_paths(tree: eqx.Module, values: Mapping[str, ArrayLike], *, dtype=None) -> eqx.Module:
-    """``tree`` with the scalar parameters at the dotted paths replaced (as arrays of ``dtype``)."""
+    """``tree`` with the scalar parameters at the dotted paths replaced: as arrays of ``dtype`` if given,
+    else arrays keep theirs and numbers take the old value's."""
     for path, value in values.items():
         old = get_path(tree, path)
         scalar = isinstance(old, float | int) or (hasattr(old, "shape") and np.shape(old) == ())
@@ -71,6 +82,29 @@ def set_paths(tree: eqx.Module, values: Mapping[str, ArrayLike], *, dtype=None) 
                 node = getattr(node, part)
             return node
 
-        new = jnp.asarray(value, jnp.asarray(old).dtype if dtype is None else dtype)
+        if dtype is not None:
+            new = jnp.asarray(value, dtype)
+        elif hasattr(value, "dtype"):
+            new = value  # an array (or tracer) keeps its own dtype, as the caller computed it
+        else:
+            new = jnp.asarray(value, jnp.asarray(old).dtype)
         tree = eqx.tree_at(where, tree, new)
     return tree
+
+
+def flatten(tree: eqx.Module, prefix: str) -> dict[str, object]:
+    """``{prefix.path: value}`` for every scalar parameter of a Module tree, and for every strategy its
+    ``name`` at its own path (``{"pdr.fusion": "eq33", "pdr.fusion.alpha": 0.8, ...}``)."""
+    flat: dict[str, object] = {}
+    for name in _fields(tree):
+        value, path = getattr(tree, name), f"{prefix}.{name}"
+        if isinstance(value, eqx.Module):
+            strategy = getattr(type(value), "name", None)
+            if isinstance(strategy, str):
+                flat[path] = strategy
+            flat.update(flatten(value, path))
+        elif isinstance(value, bool | int | float | str):
+            flat[path] = value
+        elif hasattr(value, "shape") and np.shape(value) == ():
+            flat[path] = _plain(value)
+    return flat

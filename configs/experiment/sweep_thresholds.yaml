@@ -6,6 +6,6 @@ experiment:
 study:
   num_walks: 20
   grid:
-    pdr.lam: [0.1, 0.2, 0.35, 0.6]
-    pdr.threshold_mps2: [0.1, 0.2, 0.4]
-    pdr.min_interval_s: [0.3, 0.35, 0.45]
+    pdr.fusion.lam: [0.1, 0.2, 0.35, 0.6]
+    pdr.steps.threshold_mps2: [0.1, 0.2, 0.4]
+    pdr.steps.min_interval_s: [0.3, 0.35, 0.45]

@@ -6,5 +6,5 @@ experiment:
 study:
   num_walks: 20
   grid:
-    pdr.alpha: [0.5, 0.7, 0.8, 0.9, 0.95]
-    pdr.beta: [0.05, 0.1, 0.2, 0.3]
+    pdr.fusion.alpha: [0.5, 0.7, 0.8, 0.9, 0.95]
+    pdr.fusion.beta: [0.05, 0.1, 0.2, 0.3]

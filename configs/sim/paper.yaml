@@ -1,2 +1,3 @@
 # The paper's setting: a 350 m lap at 100 Hz with an MPU-9250-class IMU (pdrjax.sim.Scenario defaults).
-sensors: MPU9250
+sensors:
+  preset: MPU9250

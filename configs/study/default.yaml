@@ -4,4 +4,3 @@ chunk_size: 10
 schemes: [uncalibrated, initial, online]
 precision: float32
 figures: true
-fusion: eq33

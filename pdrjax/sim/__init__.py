@@ -16,6 +16,7 @@ from pdrjax.sim.scenario import simulate as simulate
 from pdrjax.sim.sensors import BMI160 as BMI160
 from pdrjax.sim.sensors import IDEAL as IDEAL
 from pdrjax.sim.sensors import MPU9250 as MPU9250
+from pdrjax.sim.sensors import SENSOR_PRESETS as SENSOR_PRESETS
 from pdrjax.sim.sensors import SensorSpec as SensorSpec
 from pdrjax.sim.walker import Gait as Gait
 
@@ -24,6 +25,7 @@ __all__ = [
     "IDEAL",
     "MIMU_ERROR_RANGES",
     "MPU9250",
+    "SENSOR_PRESETS",
     "Gait",
     "Route",
     "Scenario",

@@ -118,3 +118,7 @@ def apply_sensor_errors(
     bias = jnp.asarray(bias_std, dtype) * jr.normal(k_bias, (1, 3), dtype) + walk
     noise = jnp.asarray(noise_density, dtype) * jnp.sqrt(fs) * jr.normal(k_noise, shape, dtype)
     return scale * signal + bias + noise, bias
+
+
+SENSOR_PRESETS: dict[str, SensorSpec] = {"MPU9250": MPU9250, "BMI160": BMI160, "IDEAL": IDEAL}
+"""The presets by name (configuration: ``sim.sensors.preset``); a new preset is one entry here."""

@@ -1,9 +1,14 @@
-"""Studies: Monte Carlo over walks × schemes × parameter points, summaries, figures, collection.
+"""Studies: tasks (Monte Carlo over walks × schemes × parameter points, real-data evaluations,
+fitting), their configuration, summaries, figures, collection.
 
-No Hydra in here: `experiments/` turns a Hydra config into plain objects and calls these functions.
+`compose` builds the `Config` the entry point ``experiments/run.py`` would run; `run_task` runs it. Hydra
+is imported only by `pdrjax.study.compose`; every task takes a plain `Config`.
 """
 
 from pdrjax.study.collect import collect as collect
+from pdrjax.study.compose import compose as compose
+from pdrjax.study.config import Config as Config
+from pdrjax.study.config import build as build
 from pdrjax.study.fitting import DEFAULT_BOUNDS as DEFAULT_BOUNDS
 from pdrjax.study.fitting import ParameterFit as ParameterFit
 from pdrjax.study.fitting import cross_validate as cross_validate
@@ -13,6 +18,7 @@ from pdrjax.study.fitting import random_search as random_search
 from pdrjax.study.montecarlo import apply_point as apply_point
 from pdrjax.study.montecarlo import grid_points as grid_points
 from pdrjax.study.montecarlo import monte_carlo as monte_carlo
+from pdrjax.study.montecarlo import parameter_columns as parameter_columns
 from pdrjax.study.montecarlo import walk_keys as walk_keys
 from pdrjax.study.provenance import provenance as provenance
 from pdrjax.study.summary import PAPER_CLOSED_LOOP_PERCENT as PAPER_CLOSED_LOOP_PERCENT
@@ -20,22 +26,34 @@ from pdrjax.study.summary import bootstrap_ci as bootstrap_ci
 from pdrjax.study.summary import ordering_fraction as ordering_fraction
 from pdrjax.study.summary import summarize as summarize
 from pdrjax.study.summary import table_markdown as table_markdown
+from pdrjax.study.tasks import TASKS as TASKS
+from pdrjax.study.tasks import TaskOutput as TaskOutput
+from pdrjax.study.tasks import apply_precision as apply_precision
+from pdrjax.study.tasks import run_task as run_task
 
 __all__ = [
     "DEFAULT_BOUNDS",
     "PAPER_CLOSED_LOOP_PERCENT",
+    "TASKS",
+    "Config",
     "ParameterFit",
+    "TaskOutput",
     "apply_point",
+    "apply_precision",
     "bootstrap_ci",
+    "build",
     "collect",
+    "compose",
     "cross_validate",
     "fit_pdr_params",
     "grid_points",
     "held_out_rms",
     "monte_carlo",
     "ordering_fraction",
+    "parameter_columns",
     "provenance",
     "random_search",
+    "run_task",
     "summarize",
     "table_markdown",
     "walk_keys",

@@ -1,12 +1,21 @@
-"""Merge the results of a multirun (or of any tree of experiment directories) into one table."""
+"""Merge the results of a multirun (or of any tree of task folders) into one table and its summary.
+
+From the command line: ``python -m pdrjax.study.collect multirun/NAME`` writes ``collected.csv`` (every
+row, with a ``job`` column) and ``collected_summary.csv`` (`summarize` per job and point) into that
+folder.
+"""
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 import pandas as pd
 
-__all__ = ["collect"]
+from pdrjax.study.files import atomic_write
+from pdrjax.study.summary import summarize
+
+__all__ = ["collect", "collect_summary", "main"]
 
 
 def collect(directory: str | Path) -> pd.DataFrame:
@@ -27,3 +36,41 @@ def collect(directory: str | Path) -> pd.DataFrame:
     if not frames:
         raise FileNotFoundError(f"collect: no finished results.csv under {directory}")
     return pd.concat(frames, ignore_index=True)
+
+
+def collect_summary(table: pd.DataFrame) -> pd.DataFrame:
+    """`summarize` of each job of a collected Monte Carlo table, the job's parameters beside it (every
+    ``pdr.``/``sim.``/``magnetics.`` column that differs between the jobs)."""
+    parameters = [
+        c
+        for c in table.columns
+        if c.split(".", 1)[0] in ("pdr", "sim", "magnetics")
+        and table.groupby("job")[c].nunique().max() <= 1
+        and table[c].nunique(dropna=False) > 1
+    ]
+    frames = []
+    for job, rows in table.groupby("job", sort=True):
+        summary = summarize(rows)
+        for name in reversed(parameters):
+            if name not in summary:
+                summary.insert(0, name, rows[name].iloc[0])
+        summary.insert(0, "job", job)
+        frames.append(summary)
+    return pd.concat(frames, ignore_index=True)
+
+
+def main(argv: list[str] | None = None) -> None:
+    argv = sys.argv[1:] if argv is None else argv
+    if len(argv) != 1:
+        raise SystemExit("usage: python -m pdrjax.study.collect MULTIRUN_DIR")
+    directory = Path(argv[0])
+    table = collect(directory)
+    summary = collect_summary(table)
+    for frame, name in ((table, "collected.csv"), (summary, "collected_summary.csv")):
+        atomic_write(directory / name, lambda tmp, frame=frame: frame.to_csv(tmp, index=False))
+    print(f"{len(table)} rows from {table['job'].nunique()} jobs -> {directory / 'collected.csv'}")
+    print(f"summary per job and point -> {directory / 'collected_summary.csv'}")
+
+
+if __name__ == "__main__":
+    main()

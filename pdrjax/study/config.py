@@ -1,11 +1,24 @@
 """Structured configuration of an experiment: plain dataclasses, one per config group, and `build`.
 
-The Hydra entry points in ``experiments/`` register these as schemas (so a typo fails when the config is
-composed) and hand `run_experiment` a `Config` instance, never a ``DictConfig``. Field names equal the
-keyword arguments they feed (`pdrjax.sim.Scenario`, `pdrjax.magnetics.ErrorRanges`,
-`pdrjax.pdr.PdrParams`, `pdrjax.study.monte_carlo`); defaults are read from those classes, so the
-library stays the one home of every default. Exceptions, documented on the fields: the sensor preset
-name, a noise multiplier and the route length.
+`pdrjax.study.compose` (and the Hydra entry point ``experiments/run.py``) registers `Config` as the schema,
+so an unknown key or a wrong type fails when the config is composed, and hands the tasks a `Config`
+instance, never a ``DictConfig``. The groups mirror the library:
+
+- ``sim``: `pdrjax.sim.Scenario` fields (same names); ``sim.sensors.preset`` names a
+  `pdrjax.sim.SENSOR_PRESETS` entry and ``sim.sensors.noise_scale`` multiplies its white-noise levels;
+  ``sim.route.length_m`` is the length of the stadium lap (`pdrjax.sim.stadium`);
+- ``magnetics``: `pdrjax.magnetics.ErrorRanges` fields (the simulated hard/soft-iron errors);
+- ``pdr``: the `pdrjax.pdr.PdrParams` tree: ``pdr.steps`` (`StepDetection`), ``pdr.length``
+  (``model`` names a `STEP_LENGTH_MODELS` class, the other fields are its parameters), ``pdr.fusion``
+  (``rule`` names a `FUSIONS` strategy; α, β, λ are `Eq33`'s), ``pdr.bias_filter`` (`ResidualBiasFilter`)
+  and ``pdr.alignment`` (``gyro_bias`` names a `GYRO_BIAS_SOURCES` entry);
+- ``data``: a recorded data set for the real-data tasks (``data.path`` required there);
+- ``study``: the task's own settings (walks, seed, grid, precision, figures);
+- ``experiment``: which task runs, its name and description.
+
+Every default is read from the library class it feeds, so the library stays the one home of each
+default. `build` returns the library objects, whose every parameter is named by its dotted path
+(``pdr.fusion.alpha``) in sweeps, fits and results tables (`pdrjax.study.parameter_columns`).
 """
 
 from __future__ import annotations
@@ -16,41 +29,74 @@ from dataclasses import dataclass, field
 import equinox as eqx
 import jax.numpy as jnp
 
-from pdrjax.magnetics import ErrorRanges
-from pdrjax.pdr import FUSIONS, SCHEMES, PdrParams
-from pdrjax.sim import BMI160, IDEAL, MPU9250, Scenario, stadium
+from pdrjax.magnetics import ErrorRanges, ResidualBiasFilter
+from pdrjax.pdr import (
+    FUSIONS,
+    GYRO_BIAS_SOURCES,
+    SCHEMES,
+    STEP_LENGTH_MODELS,
+    Alignment,
+    Eq33,
+    PdrParams,
+    Power,
+    StepDetection,
+)
+from pdrjax.pdr.pipeline import PAPER_SCHEMES
+from pdrjax.sim import SENSOR_PRESETS, Scenario, stadium
 
 __all__ = [
-    "SENSOR_PRESETS",
     "Config",
+    "DataConfig",
     "ExperimentConfig",
-    "FilterConfig",
     "MagneticsConfig",
     "PdrConfig",
     "SimConfig",
     "StudyConfig",
     "build",
+    "build_params",
+    "build_scenario",
+    "flatten_settings",
+    "validate",
 ]
 
-SENSOR_PRESETS = {"MPU9250": MPU9250, "BMI160": BMI160, "IDEAL": IDEAL}
 _NOISE_FIELDS = ("acc_noise_density", "gyro_noise_density", "mag_noise_std")
 
 
 def _default(cls, name: str):
-    """The library's default of ``cls.name`` (floats as Python floats, for the schema)."""
+    """The library's default of ``cls.name`` (numbers as Python floats, for the schema)."""
     spec = cls.__dataclass_fields__[name]
     value = spec.default if spec.default is not dataclasses.MISSING else spec.default_factory()
     return value if isinstance(value, bool | int | str) else float(value)
 
 
+def _field_names(cls) -> set[str]:
+    return {f.name for f in dataclasses.fields(cls)}
+
+
+# ----------------------------------------------------------------------------------------------- sim
+
+
+@dataclass
+class SensorsConfig:
+    """The simulated IMU: a `pdrjax.sim.SENSOR_PRESETS` name and a multiplier of its white noise."""
+
+    preset: str = "MPU9250"
+    noise_scale: float = 1.0
+
+
+@dataclass
+class RouteConfig:
+    """The simulated route: the stadium lap of the paper (`pdrjax.sim.stadium`) of this length."""
+
+    length_m: float = 350.0
+
+
 @dataclass
 class SimConfig:
-    """`Scenario` fields (same names), plus ``sensors`` (a preset: MPU9250, BMI160, IDEAL), ``noise_scale``
-    (multiplies the preset's white-noise levels) and ``route_length_m`` (of the default stadium lap)."""
+    """`Scenario` fields (same names), with ``sensors`` and ``route`` as above."""
 
-    sensors: str = "MPU9250"
-    noise_scale: float = 1.0
-    route_length_m: float = 350.0
+    sensors: SensorsConfig = field(default_factory=SensorsConfig)
+    route: RouteConfig = field(default_factory=RouteConfig)
     fs: float = _default(Scenario, "fs")
     calibration_s: float = _default(Scenario, "calibration_s")
     still_s: float = _default(Scenario, "still_s")
@@ -83,50 +129,119 @@ class MagneticsConfig:
     sensor_bias_uT: float = _ranges_default("sensor_bias_uT")
 
 
-@dataclass
-class FilterConfig:
-    """The residual-bias UKF's noise levels (`PdrParams` fields of the same names)."""
+# ----------------------------------------------------------------------------------------------- pdr
 
-    bias_process_std_uT: float = _default(PdrParams, "bias_process_std_uT")
-    bias_measurement_std_uT: float = _default(PdrParams, "bias_measurement_std_uT")
+
+@dataclass
+class StepsConfig:
+    """`StepDetection` fields."""
+
+    threshold_mps2: float = _default(StepDetection, "threshold_mps2")
+    min_interval_s: float = _default(StepDetection, "min_interval_s")
+    cutoff_hz: float = _default(StepDetection, "cutoff_hz")
+    window_s: float = _default(StepDetection, "window_s")
+    delay_s: float = _default(StepDetection, "delay_s")
+    threshold_mode: str = _default(StepDetection, "threshold_mode")
+    slope_width_mps3: float = _default(StepDetection, "slope_width_mps3")
+    amplitude_width_mps2: float = _default(StepDetection, "amplitude_width_mps2")
+    interval_width_s: float = _default(StepDetection, "interval_width_s")
+
+
+@dataclass
+class LengthConfig:
+    """``model``: a `STEP_LENGTH_MODELS` name; ``tau`` (every model's) and ``exponent`` (`Power`'s)."""
+
+    model: str = Power.name
+    tau: float = _default(Power, "tau")
+    exponent: float = _default(Power, "exponent")
+
+
+@dataclass
+class FusionConfig:
+    """``rule``: a `FUSIONS` name (``eq33``, the paper's, or ``robust``); α, β, λ and the gate width are
+    `Eq33`'s (the robust fusion uses its own defaults, `pdrjax.pdr.Robust`)."""
+
+    rule: str = Eq33.name
+    alpha: float = _default(Eq33, "alpha")
+    beta: float = _default(Eq33, "beta")
+    lam: float = _default(Eq33, "lam")
+    angle_width_rad: float = _default(Eq33, "angle_width_rad")
+
+
+@dataclass
+class BiasFilterConfig:
+    """`ResidualBiasFilter` fields."""
+
+    process_std_uT: float = _default(ResidualBiasFilter, "process_std_uT")
+    measurement_std_uT: float = _default(ResidualBiasFilter, "measurement_std_uT")
+    initial_std_uT: float = _default(ResidualBiasFilter, "initial_std_uT")
+    gate_probability: float = _default(ResidualBiasFilter, "gate_probability")
+
+
+@dataclass
+class AlignmentConfig:
+    """`Alignment` fields; ``gyro_bias`` names a `GYRO_BIAS_SOURCES` entry (``still`` or ``none``).
+    ``declination_rad`` None: in simulation the simulated site's (`Scenario.field_declination_rad`), as a
+    user would enter the local value; on recordings 0 (a data set's preset gives its site's)."""
+
+    gyro_bias: str = "still"
+    tilt_gain: float = _default(Alignment, "tilt_gain")
+    declination_rad: float | None = None
+    fallback_s: float = _default(Alignment, "fallback_s")
 
 
 @dataclass
 class PdrConfig:
-    """`PdrParams` fields other than the filter's."""
+    """The `PdrParams` tree (see the module docstring)."""
 
-    tau: float = _default(PdrParams, "tau")
-    exponent: float = _default(PdrParams, "exponent")
-    alpha: float = _default(PdrParams, "alpha")
-    beta: float = _default(PdrParams, "beta")
-    lam: float = _default(PdrParams, "lam")
-    threshold_mps2: float = _default(PdrParams, "threshold_mps2")
-    min_interval_s: float = _default(PdrParams, "min_interval_s")
-    # None: the simulated site's declination (`Scenario.field_declination_rad`), as a user would enter
-    # the local value; a number overrides it.
-    declination_rad: float | None = None
-    tilt_gain: float = _default(PdrParams, "tilt_gain")
+    steps: StepsConfig = field(default_factory=StepsConfig)
+    length: LengthConfig = field(default_factory=LengthConfig)
+    fusion: FusionConfig = field(default_factory=FusionConfig)
+    bias_filter: BiasFilterConfig = field(default_factory=BiasFilterConfig)
+    alignment: AlignmentConfig = field(default_factory=AlignmentConfig)
+
+
+# --------------------------------------------------------------------------------------- data, study
+
+
+@dataclass
+class DataConfig:
+    """A recorded data set: its loader's ``kind`` (ipin, tyrex, ipol, broad, csv), the ``path`` to it
+    (required by the tasks that read one) and the common clock rate ``fs`` (Hz; null: the loader's)."""
+
+    kind: str = "none"
+    path: str | None = None
+    fs: float | None = None
+    calibration_path: str | None = None
 
 
 @dataclass
 class StudyConfig:
-    """`monte_carlo` arguments, plus ``precision`` (float32 or float64), ``figures`` and ``figure_walk``
-    (the walk drawn in the calibration and trajectory figures)."""
+    """Settings of the task: ``num_walks``/``seed``/``chunk_size``/``schemes``/``grid`` (`monte_carlo`),
+    ``precision`` (float32 or float64, applied by the entry point), ``figures``, ``figure_walk`` (the
+    walk drawn in the calibration and trajectory figures), ``distort_seed`` (ipin_eval: add a known
+    magnetometer error), ``fit_names`` and ``fit_max_steps`` (fit)."""
 
     num_walks: int = 50
     seed: int = 0
     chunk_size: int = 10
-    schemes: list[str] = field(default_factory=lambda: ["uncalibrated", "initial", "online"])
-    # "eq33" (the paper's fusion) or "robust" (pdrjax.pdr.robust_heading's filter); see pdrjax.pdr.run.
-    fusion: str = "eq33"
+    schemes: list[str] = field(default_factory=lambda: list(PAPER_SCHEMES))
     grid: dict[str, list[float]] = field(default_factory=dict)
     precision: str = "float32"
     figures: bool = True
     figure_walk: int = 0
+    distort_seed: int | None = None
+    fit_names: list[str] = field(
+        default_factory=lambda: ["length.tau", "fusion.alpha", "fusion.beta", "fusion.lam"]
+    )
+    fit_max_steps: int = 20
 
 
 @dataclass
 class ExperimentConfig:
+    """``task``: a `pdrjax.study.TASKS` name; ``name`` (the output folder) and ``description``."""
+
+    task: str = "monte_carlo"
     name: str = "paper"
     description: str = "The paper's table 1: three schemes on the 350 m lap."
 
@@ -135,10 +250,13 @@ class ExperimentConfig:
 class Config:
     sim: SimConfig = field(default_factory=SimConfig)
     magnetics: MagneticsConfig = field(default_factory=MagneticsConfig)
-    filter: FilterConfig = field(default_factory=FilterConfig)
     pdr: PdrConfig = field(default_factory=PdrConfig)
+    data: DataConfig = field(default_factory=DataConfig)
     study: StudyConfig = field(default_factory=StudyConfig)
     experiment: ExperimentConfig = field(default_factory=ExperimentConfig)
+
+
+# ----------------------------------------------------------------------------------- build, validate
 
 
 def _check(condition: bool, message: str) -> None:
@@ -146,15 +264,19 @@ def _check(condition: bool, message: str) -> None:
         raise ValueError(f"config: {message}")
 
 
+def _one_of(value: str, choices, name: str) -> None:
+    _check(value in choices, f"{name} must be one of {sorted(choices)}, got {value!r}")
+
+
 def validate(config: Config) -> None:
-    """Clear errors for impossible values (the schema already rejects unknown keys and wrong types)."""
-    sim, study, pdr, flt = config.sim, config.study, config.pdr, config.filter
+    """Clear errors for impossible values before any work (the schema rejects unknown keys and wrong
+    types; the library Modules check their own values when `build` makes them)."""
+    sim, study = config.sim, config.study
+    _one_of(sim.sensors.preset, SENSOR_PRESETS, "sim.sensors.preset")
     _check(
-        sim.sensors in SENSOR_PRESETS,
-        f"sim.sensors must be one of {sorted(SENSOR_PRESETS)}, got {sim.sensors!r}",
+        sim.sensors.noise_scale >= 0, f"sim.sensors.noise_scale must be ≥ 0, got {sim.sensors.noise_scale}"
     )
-    _check(sim.noise_scale >= 0, f"sim.noise_scale must be ≥ 0, got {sim.noise_scale}")
-    _check(sim.route_length_m > 0, f"sim.route_length_m must be positive, got {sim.route_length_m}")
+    _check(sim.route.length_m > 0, f"sim.route.length_m must be positive, got {sim.route.length_m}")
     _check(sim.fs > 0, f"sim.fs must be positive, got {sim.fs}")
     for name in ("calibration_s", "still_s", "walk_s"):
         _check(getattr(sim, name) > 0, f"sim.{name} must be positive, got {getattr(sim, name)}")
@@ -163,67 +285,85 @@ def validate(config: Config) -> None:
     _check(sim.drift_tau_s > 0, f"sim.drift_tau_s must be positive, got {sim.drift_tau_s}")
     _check(study.num_walks >= 1, f"study.num_walks must be ≥ 1, got {study.num_walks}")
     _check(study.chunk_size >= 1, f"study.chunk_size must be ≥ 1, got {study.chunk_size}")
-    _check(
-        study.precision in ("float32", "float64"),
-        f"study.precision must be float32 or float64, got {study.precision!r}",
-    )
+    _one_of(study.precision, ("float32", "float64"), "study.precision")
     unknown = [s for s in study.schemes if s not in SCHEMES]
     _check(
         bool(study.schemes) and not unknown,
         f"study.schemes must be a non-empty subset of {SCHEMES}, got {list(study.schemes)}",
     )
-    _check(study.fusion in FUSIONS, f"study.fusion must be one of {FUSIONS}, got {study.fusion!r}")
     _check(
         0 <= study.figure_walk < study.num_walks,
         f"study.figure_walk must lie in [0, num_walks), got {study.figure_walk}",
     )
-    _check(pdr.tau > 0, f"pdr.tau must be positive, got {pdr.tau}")
-    _check(
-        pdr.alpha >= 0 and pdr.beta >= 0 and pdr.alpha + pdr.beta > 0,
-        f"pdr.alpha and pdr.beta must be ≥ 0 and not both 0, got {pdr.alpha}, {pdr.beta}",
+    pdr = config.pdr
+    _one_of(pdr.length.model, STEP_LENGTH_MODELS, "pdr.length.model")
+    _one_of(pdr.fusion.rule, FUSIONS, "pdr.fusion.rule")
+    _one_of(pdr.alignment.gyro_bias, GYRO_BIAS_SOURCES, "pdr.alignment.gyro_bias")
+
+
+def build_params(pdr: PdrConfig, *, default_declination_rad: float = 0.0) -> PdrParams:
+    """The `PdrParams` a ``pdr`` config group describes (each Module checks its values: a ValueError
+    names the class and the field, e.g. ``Eq33: alpha must be ≥ 0``)."""
+    length_cls = STEP_LENGTH_MODELS[pdr.length.model]
+    length_fields = {
+        k: v for k, v in dataclasses.asdict(pdr.length).items() if k in length_cls.__dataclass_fields__
+    }
+    fusion_cls = FUSIONS[pdr.fusion.rule]
+    fusion_fields = {
+        k: v for k, v in dataclasses.asdict(pdr.fusion).items() if k in fusion_cls.__dataclass_fields__
+    }
+    alignment = dataclasses.asdict(pdr.alignment)
+    declination = alignment.pop("declination_rad")
+    gyro_bias = GYRO_BIAS_SOURCES[alignment.pop("gyro_bias")]()
+    return PdrParams(
+        steps=StepDetection(**dataclasses.asdict(pdr.steps)),
+        length=length_cls(**length_fields),
+        fusion=fusion_cls(**fusion_fields),
+        bias_filter=ResidualBiasFilter(**dataclasses.asdict(pdr.bias_filter)),
+        alignment=Alignment(
+            gyro_bias=gyro_bias,
+            declination_rad=default_declination_rad if declination is None else declination,
+            **alignment,
+        ),
     )
-    _check(pdr.lam >= 0, f"pdr.lam must be ≥ 0, got {pdr.lam}")
-    _check(pdr.min_interval_s >= 0, f"pdr.min_interval_s must be ≥ 0, got {pdr.min_interval_s}")
-    _check(pdr.tilt_gain >= 0, f"pdr.tilt_gain must be ≥ 0, got {pdr.tilt_gain}")
-    _check(
-        flt.bias_process_std_uT > 0 and flt.bias_measurement_std_uT > 0,
-        "filter noise levels must be positive",
+
+
+def build_scenario(config: Config) -> Scenario:
+    """The `Scenario` the ``sim`` and ``magnetics`` groups describe."""
+    sim = config.sim
+    sensors = SENSOR_PRESETS[sim.sensors.preset]
+    for name in _NOISE_FIELDS:
+        sensors = eqx.tree_at(
+            lambda s, n=name: getattr(s, n),
+            sensors,
+            jnp.asarray(getattr(sensors, name)) * sim.sensors.noise_scale,
+        )
+    fields = {
+        f.name: getattr(sim, f.name) for f in dataclasses.fields(sim) if f.name not in ("sensors", "route")
+    }
+    fields["max_steps"] = int(fields["max_steps"])
+    fields["calibration_orientations"] = int(fields["calibration_orientations"])
+    return Scenario(
+        route=stadium(sim.route.length_m),
+        sensors=sensors,
+        error_ranges=ErrorRanges(**dataclasses.asdict(config.magnetics)),
+        **fields,
     )
 
 
 def build(config: Config) -> tuple[Scenario, PdrParams]:
     """The `Scenario` and `PdrParams` a validated `Config` describes."""
     validate(config)
-    sim = config.sim
-    sensors = SENSOR_PRESETS[sim.sensors]
-    for name in _NOISE_FIELDS:
-        sensors = eqx.tree_at(
-            lambda s, n=name: getattr(s, n), sensors, jnp.asarray(getattr(sensors, name)) * sim.noise_scale
-        )
-    ranges = ErrorRanges(**dataclasses.asdict(config.magnetics))
-    scenario_fields = {
-        f.name: getattr(sim, f.name)
-        for f in dataclasses.fields(sim)
-        if f.name not in ("sensors", "noise_scale", "route_length_m")
-    }
-    scenario_fields["max_steps"] = int(scenario_fields["max_steps"])
-    scenario_fields["calibration_orientations"] = int(scenario_fields["calibration_orientations"])
-    scenario = Scenario(
-        route=stadium(sim.route_length_m), sensors=sensors, error_ranges=ranges, **scenario_fields
-    )
-    pdr = dataclasses.asdict(config.pdr)
-    if pdr["declination_rad"] is None:
-        pdr["declination_rad"] = float(scenario.field_declination_rad)
-    params = PdrParams(**pdr, **dataclasses.asdict(config.filter))
+    scenario = build_scenario(config)
+    params = build_params(config.pdr, default_declination_rad=float(scenario.field_declination_rad))
     return scenario, params
 
 
-def flatten(config: Config) -> dict[str, object]:
-    """``{"config.sim.walk_s": 340.0, ...}``: the config as one flat row (lists and dicts as strings)."""
+def flatten_settings(config: Config) -> dict[str, object]:
+    """The task settings (``study.*``, ``experiment.*``, ``data.*``) as one flat row (lists and dicts as
+    strings): what a results table records besides the parameters."""
     flat = {}
-    for group in dataclasses.fields(config):
-        for name, value in dataclasses.asdict(getattr(config, group.name)).items():
-            flat[f"config.{group.name}.{name}"] = (
-                value if isinstance(value, int | float | str | bool) else repr(value)
-            )
+    for group in ("study", "experiment", "data"):
+        for name, value in dataclasses.asdict(getattr(config, group)).items():
+            flat[f"{group}.{name}"] = value if isinstance(value, int | float | str | bool) else repr(value)
     return flat

@@ -23,7 +23,8 @@ import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 
-from pdrjax.pdr import PdrParams, Relaxation, fit_calibration, run, run_smooth
+from pdrjax._params import get_path, set_paths
+from pdrjax.pdr import PdrParams, fit_calibration, run, run_smooth
 from pdrjax.types import Recording
 
 __all__ = [
@@ -36,18 +37,19 @@ __all__ = [
 ]
 
 DEFAULT_BOUNDS: dict[str, tuple[float, float]] = {
-    "tau": (0.05, 1.5),
-    "exponent": (0.1, 1.0),
-    "alpha": (0.0, 1.0),
-    "beta": (0.0, 1.0),
-    "lam": (0.01, 1.5),
-    "threshold_mps2": (0.0, 2.0),
-    "min_interval_s": (0.15, 0.8),
-    "bias_process_std_uT": (1e-3, 1.0),
-    "bias_measurement_std_uT": (0.05, 5.0),
-    "tilt_gain": (0.0, 1.0),
+    "length.tau": (0.05, 1.5),
+    "length.exponent": (0.1, 1.0),
+    "fusion.alpha": (0.0, 1.0),
+    "fusion.beta": (0.0, 1.0),
+    "fusion.lam": (0.01, 1.5),
+    "steps.threshold_mps2": (0.0, 2.0),
+    "steps.min_interval_s": (0.15, 0.8),
+    "bias_filter.process_std_uT": (1e-3, 1.0),
+    "bias_filter.measurement_std_uT": (0.05, 5.0),
+    "alignment.tilt_gain": (0.0, 1.0),
 }
-"""Physically sensible ranges of each fittable parameter (override with ``bounds=``)."""
+"""Physically sensible ranges of each fittable parameter, by its path in `PdrParams` (override or add
+others with ``bounds=``)."""
 
 
 @dataclass(frozen=True)
@@ -76,24 +78,20 @@ class ParameterFit:
 
 
 def _set_params(params: PdrParams, names: Sequence[str], values) -> PdrParams:
-    return eqx.tree_at(
-        lambda p: [getattr(p, n) for n in names], params, [values[i] for i in range(len(names))]
-    )
+    return set_paths(params, {n: values[i] for i, n in enumerate(names)})
 
 
 def fit_pdr_params(
     recordings: Recording,
     targets: Mapping[str, jax.Array],
-    names: Sequence[str] = ("tau",),
+    names: Sequence[str] = ("length.tau",),
     *,
     params: PdrParams | None = None,
     bounds: Mapping[str, tuple[float, float]] | None = None,
     scheme: str = "online",
-    relaxation: Relaxation | None = None,
     max_steps: int = 50,
     rtol: float = 1e-6,
     atol: float = 1e-6,
-    gyro_bias: str = "still",
 ) -> ParameterFit:
     """Fit ``names`` of `PdrParams` to a batch of recordings (leading axis: recordings).
 
@@ -101,12 +99,12 @@ def fit_pdr_params(
         recordings: a `Recording` batch ``(R, T, …)`` (e.g. from ``jax.vmap(simulate)`` or stacked loads).
         targets: ``{"distance_m": (R,)}`` walked distances (required: they also scale the end residuals)
             and optionally ``"end_m": (R, 2)`` true end points (zeros for closed loops).
-        names: which `PdrParams` fields to fit.
-        params: starting values and the fixed ones (default `PdrParams()`).
+        names: which parameters to fit, by their paths in `PdrParams` (``"length.tau"``, ``"fusion.alpha"``).
+        params: starting values, the fixed ones and the strategies (default `PdrParams()`; its
+            relaxation widths shape the relaxed pipeline).
         bounds: ``{name: (lo, hi)}`` overriding `DEFAULT_BOUNDS`.
-        scheme, relaxation: passed to `run_smooth`.
+        scheme: passed to `run_smooth`.
         max_steps, rtol, atol: Levenberg–Marquardt settings.
-        gyro_bias: passed to the pipeline (``"none"`` for phones; see `pdrjax.pdr.run`).
 
     Raises:
         ValueError: unknown names, a start outside its bounds, missing or mis-shaped targets.
@@ -137,7 +135,7 @@ def fit_pdr_params(
     dtype = recordings.acc.dtype
     lo = jnp.asarray([bounds[n][0] for n in names], dtype)
     hi = jnp.asarray([bounds[n][1] for n in names], dtype)
-    start = jnp.asarray([float(getattr(params, n)) for n in names], dtype)
+    start = jnp.asarray([float(get_path(params, n)) for n in names], dtype)
     if bool(jnp.any((start <= lo) | (start >= hi))):
         raise ValueError(
             f"fit_pdr_params: starting values {dict(zip(names, start.tolist(), strict=True))} must lie strictly "
@@ -152,9 +150,7 @@ def fit_pdr_params(
     def residuals(z, data):
         batch, fits, distance_m, end_m = data
         p = _set_params(params, names, to_params(z))
-        results = jax.vmap(
-            lambda r, f: run_smooth(r, p, scheme=scheme, relaxation=relaxation, gyro_bias=gyro_bias, fit=f)
-        )(batch, fits)
+        results = jax.vmap(lambda r, f: run_smooth(r, p, scheme=scheme, fit=f))(batch, fits)
         parts = [(results.distance_m - distance_m) / distance_m]
         if end_m is not None:
             parts.append(((results.positions_m[:, -1] - end_m) / distance_m[:, None]).ravel())
@@ -199,11 +195,10 @@ def _exact_residuals(
     targets: Mapping[str, jax.Array],
     params: PdrParams,
     scheme: str,
-    gyro_bias: str = "still",
 ):
     """The fit's residuals, evaluated with the exact pipeline (`run`), vmapped over the recordings."""
     distance = jnp.asarray(targets["distance_m"], recordings.acc.dtype)
-    results = jax.vmap(lambda r: run(r, params, scheme=scheme, gyro_bias=gyro_bias))(recordings)
+    results = jax.vmap(lambda r: run(r, params, scheme=scheme))(recordings)
     parts = [(jnp.sum(results.lengths_m, axis=-1) - distance) / distance]
     if targets.get("end_m") is not None:
         end = jnp.asarray(targets["end_m"], recordings.acc.dtype)
@@ -214,10 +209,10 @@ def _exact_residuals(
 
 
 @eqx.filter_jit
-def _exact_rms(recordings: Recording, goals: dict, params: PdrParams, scheme: str, gyro_bias: str):
+def _exact_rms(recordings: Recording, goals: dict, params: PdrParams, scheme: str):
     # Jitted once at module level with the recordings as arguments: a per-call wrapper or a closure
     # over them would recompile on every call (and fold the recordings in as constants).
-    return jnp.sqrt(jnp.mean(_exact_residuals(recordings, goals, params, scheme, gyro_bias) ** 2))
+    return jnp.sqrt(jnp.mean(_exact_residuals(recordings, goals, params, scheme) ** 2))
 
 
 def _goals(targets: Mapping[str, jax.Array]) -> dict:
@@ -229,10 +224,9 @@ def held_out_rms(
     targets: Mapping[str, jax.Array],
     params: PdrParams,
     scheme: str = "online",
-    gyro_bias: str = "still",
 ) -> float:
     """RMS of the fit's residuals on (other) recordings with the exact pipeline: the held-out score."""
-    return float(_exact_rms(recordings, _goals(targets), params, scheme, gyro_bias))
+    return float(_exact_rms(recordings, _goals(targets), params, scheme))
 
 
 def random_search(
@@ -245,7 +239,6 @@ def random_search(
     params: PdrParams | None = None,
     bounds: Mapping[str, tuple[float, float]] | None = None,
     scheme: str = "online",
-    gyro_bias: str = "still",
 ) -> tuple[PdrParams, float]:
     """The baseline: ``num_samples`` uniform draws inside the bounds, scored with the exact pipeline;
     returns the best `PdrParams` and its training RMS (``num_samples`` pipeline evaluations)."""
@@ -262,10 +255,7 @@ def random_search(
     draws = lo[None, :] + (hi - lo)[None, :] * jax.random.uniform(key, (num_samples, len(names)), dtype)
     goals = _goals(targets)
     scores = np.array(
-        [
-            float(_exact_rms(recordings, goals, _set_params(params, names, v), scheme, gyro_bias))
-            for v in draws
-        ]
+        [float(_exact_rms(recordings, goals, _set_params(params, names, v), scheme)) for v in draws]
     )
     best = int(np.nanargmin(scores))
     return _set_params(params, names, draws[best]), float(scores[best])
@@ -281,13 +271,12 @@ def cross_validate(
     random_samples: int | None = None,
     params: PdrParams | None = None,
     scheme: str = "online",
-    gyro_bias: str = "still",
     max_steps: int = 50,
 ) -> list[dict]:
     """K-fold comparison of `fit_pdr_params` with `random_search` on held-out recordings.
 
     Recording i is in fold ``i mod folds`` (order the recordings to choose the folds, e.g. one
-    fold per route). ``gyro_bias`` goes to the pipeline, ``max_steps`` to the gradient fit. Random search gets the budget the gradient fit used
+    fold per route). ``max_steps`` goes to the gradient fit. Random search gets the budget the gradient fit used
     (its iterations × (1 + number of parameters), the forward passes of a Jacobian step) unless
     ``random_samples`` is given. Returns one dict per fold and method: ``fold``, ``method``,
     ``train_rms``, ``held_out_rms`` (both with the exact pipeline), ``evaluations``, the fitted values.
@@ -311,7 +300,6 @@ def cross_validate(
             names,
             params=params,
             scheme=scheme,
-            gyro_bias=gyro_bias,
             max_steps=max_steps,
         )
         budget = random_samples or max(1, fit.num_steps * (1 + len(names)))
@@ -323,7 +311,6 @@ def cross_validate(
             num_samples=budget,
             params=params,
             scheme=scheme,
-            gyro_bias=gyro_bias,
         )
         for method, fitted, train_rms, evaluations in [
             # Both training scores with the exact pipeline, like the held-out ones (fit.residual_rms
@@ -331,7 +318,7 @@ def cross_validate(
             (
                 "gradient",
                 fit.params,
-                held_out_rms(train_recordings, train_targets, fit.params, scheme, gyro_bias),
+                held_out_rms(train_recordings, train_targets, fit.params, scheme),
                 fit.num_steps * (1 + len(names)),
             ),
             ("random", searched, searched_rms, budget),
@@ -341,9 +328,9 @@ def cross_validate(
                     "fold": fold,
                     "method": method,
                     "train_rms": train_rms,
-                    "held_out_rms": held_out_rms(test_recordings, test_targets, fitted, scheme, gyro_bias),
+                    "held_out_rms": held_out_rms(test_recordings, test_targets, fitted, scheme),
                     "evaluations": evaluations,
-                    **{n: float(getattr(fitted, n)) for n in names},
+                    **{n: float(get_path(fitted, n)) for n in names},
                 }
             )
     return rows

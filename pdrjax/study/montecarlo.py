@@ -2,12 +2,12 @@
 
 `monte_carlo` simulates ``num_walks`` walks (walk i uses ``fold_in(PRNGKey(seed), i)``, so a walk does not
 depend on the chunking), runs every scheme on every parameter point and scores each result against the
-truth (`pdrjax.pdr.evaluate`). One row per walk × scheme × parameter point.
+truth (`pdrjax.evaluate.score_walk`). One row per walk × scheme × parameter point.
 
-- **Parameter points** are the Cartesian product of ``grid`` (``{"pdr.alpha": [...], "sim.drift_std_uT":
-  [...]}``; ``pdr.`` and ``filter.`` names are `PdrParams` fields, ``sim.`` names traced `Scenario` fields, dotted for
-  nested ones such as ``sim.sensors.gyro_noise_density``). All values are traced: a grid never
-  recompiles. The `PdrParams` points of one scenario are vmapped in-process beside the walks.
+- **Parameter points** are the Cartesian product of ``grid`` (``{"pdr.fusion.alpha": [...],
+  "sim.drift_std_uT": [...]}``; ``pdr.`` names are dotted paths in `PdrParams`, ``sim.`` names traced
+  `Scenario` fields, dotted for nested ones such as ``sim.sensors.gyro_noise_density``, ``magnetics.``
+  names `ErrorRanges` fields). All values are traced: a grid never recompiles. The `PdrParams` points of one scenario are vmapped in-process beside the walks.
 - **Chunks** of ``chunk_size`` walks bound the memory; with ``out_dir`` each finished chunk is written
   atomically (temporary file, then rename) to ``out_dir/chunks/``, so an interrupted run keeps what it
   finished, and a rerun with the same configuration loads those chunks and computes only the rest. A
@@ -32,14 +32,24 @@ import jax.random as jr
 import numpy as np
 import pandas as pd
 
+from pdrjax._params import flatten, set_paths
 from pdrjax.evaluate import score_walk
 from pdrjax.magnetics.ellipsoid import FitResult
-from pdrjax.pdr import FUSIONS, SCHEMES, PdrParams, run_schemes
+from pdrjax.pdr import SCHEMES, PdrParams, run_schemes
 from pdrjax.sim import Scenario, simulate
 from pdrjax.study.files import atomic_write
 from pdrjax.study.provenance import provenance
 
-__all__ = ["apply_point", "describe", "grid_points", "monte_carlo", "prepare_out_dir", "walk_keys"]
+__all__ = [
+    "GRID_GROUPS",
+    "apply_point",
+    "describe",
+    "grid_points",
+    "monte_carlo",
+    "parameter_columns",
+    "prepare_out_dir",
+    "walk_keys",
+]
 
 _FIT_NAMES = list(FitResult._name_to_item)
 
@@ -50,15 +60,20 @@ def walk_keys(seed: int, start: int, stop: int) -> jax.Array:
     return jax.vmap(lambda i: jr.fold_in(base, i))(jnp.arange(start, stop, dtype=jnp.uint32))
 
 
+GRID_GROUPS = ("pdr", "sim", "magnetics")
+"""Where a grid parameter lives: ``pdr.<path>`` in `PdrParams`, ``sim.<path>`` in `Scenario`,
+``magnetics.<field>`` in the scenario's `ErrorRanges`."""
+
+
 def grid_points(grid: Mapping[str, Sequence[float]] | None) -> list[dict[str, float]]:
     """The Cartesian product of a grid, as a list of ``{name: value}`` (one empty point for no grid)."""
     if not grid:
         return [{}]
     for name, values in grid.items():
-        if name.split(".", 1)[0] not in ("pdr", "filter", "sim") or "." not in name:
+        if name.split(".", 1)[0] not in GRID_GROUPS or "." not in name:
             raise ValueError(
-                "grid: parameter names start with 'pdr.' or 'filter.' (PdrParams fields) or 'sim.' "
-                f"(Scenario fields), got {name!r}"
+                f"grid: parameter names start with one of {[g + '.' for g in GRID_GROUPS]} (the dotted path "
+                f"in PdrParams, Scenario or its ErrorRanges, e.g. pdr.fusion.alpha), got {name!r}"
             )
         if isinstance(values, str) or not isinstance(values, Sequence) or len(values) == 0:
             raise ValueError(f"grid: {name} needs a non-empty list of values, got {values!r}")
@@ -66,48 +81,43 @@ def grid_points(grid: Mapping[str, Sequence[float]] | None) -> list[dict[str, fl
     return [dict(zip(names, map(float, combo), strict=True)) for combo in itertools.product(*grid.values())]
 
 
-def _set(module, path: str, value: float, what: str):
-    parts = path.split(".")
-    node = module
-    for part in parts:
-        if not hasattr(node, part):
-            fields = sorted(
-                f for f in getattr(type(node), "__dataclass_fields__", {}) if not f.startswith("_")
-            )
-            raise ValueError(f"{what}: {type(node).__name__} has no field {part!r} (fields: {fields})")
-        node = getattr(node, part)
-    if not (isinstance(node, float | int) or (hasattr(node, "shape") and np.shape(node) == ())):
-        raise ValueError(f"{what}: {path} is not a scalar parameter and cannot be swept")
-    dtype = jnp.zeros(()).dtype
-
-    def where(m):
-        for part in parts:
-            m = getattr(m, part)
-        return m
-
-    return eqx.tree_at(where, module, jnp.asarray(value, dtype))
-
-
 def apply_point(
     scenario: Scenario, params: PdrParams, point: Mapping[str, float]
 ) -> tuple[Scenario, PdrParams]:
     """Scenario and parameters with the values of one grid point set."""
+    dtype = jnp.zeros(()).dtype
     for name, value in point.items():
         group, path = name.split(".", 1)
-        if group == "sim":
-            if path in {f for f in scenario.__dataclass_fields__ if _is_static(scenario, f)}:
+        try:
+            if group == "pdr":
+                params = set_paths(params, {path: value}, dtype=dtype)
+                continue
+            if group == "magnetics":
+                path = f"error_ranges.{path}"
+            elif path.split(".", 1)[0] in {
+                f for f in scenario.__dataclass_fields__ if _is_static(scenario, f)
+            }:
                 raise ValueError(
-                    f"grid: sim.{path} fixes array shapes (static) and cannot be swept in-process; "
+                    f"sim.{path} fixes array shapes (static) and cannot be swept in-process; "
                     "sweep it with a Hydra multirun instead"
                 )
-            scenario = _set(scenario, path, value, "grid")
-        else:
-            params = _set(params, path, value, "grid")
+            scenario = set_paths(scenario, {path: value}, dtype=dtype)
+        except ValueError as error:
+            raise ValueError(f"grid: {name}: {error}") from None
     return scenario, params
 
 
 def _is_static(module, name: str) -> bool:
     return bool(module.__dataclass_fields__[name].metadata.get("static", False))
+
+
+def parameter_columns(scenario: Scenario, params: PdrParams) -> dict[str, object]:
+    """Every parameter of a point by the name a grid gives it, as a results table's columns:
+    ``pdr.<path>`` (strategies by name: ``pdr.fusion`` = ``eq33``), ``sim.<path>`` (the scenario's
+    scalars) and ``magnetics.<field>`` (its `ErrorRanges`). One column per parameter, holding the value
+    actually used."""
+    sim = {k: v for k, v in flatten(scenario, "sim").items() if not k.startswith("sim.error_ranges")}
+    return {**flatten(params, "pdr"), **sim, **flatten(scenario.error_ranges, "magnetics")}
 
 
 def _stack(items):
@@ -120,12 +130,12 @@ def _simulate_batch(scenario: Scenario, keys: jax.Array):
 
 
 @eqx.filter_jit
-def _run_batch(recordings, params: PdrParams, schemes: tuple[str, ...], max_steps: int, fusion: str = "eq33"):
+def _run_batch(recordings, params: PdrParams, schemes: tuple[str, ...], max_steps: int):
     """Points × walks: vmap over the stacked `PdrParams` (outer) and the recordings (inner); all schemes
     of a walk share its calibration fit (`pdrjax.pdr.run_schemes`)."""
 
     def one(recording, p):
-        results = run_schemes(recording, p, schemes, max_steps=max_steps, fusion=fusion)
+        results = run_schemes(recording, p, schemes, max_steps=max_steps)
         return {
             scheme: {
                 "positions_m": result.positions_m,
@@ -182,12 +192,9 @@ def _config_hash(description: Mapping) -> str:
     return hashlib.sha256(json.dumps(description, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
-def describe(scenario, params, schemes, grid, num_walks, seed, config, fusion="eq33") -> dict:
+def describe(scenario, params, schemes, grid, num_walks, seed, config) -> dict:
     """What identifies a study's results (hashed into ``study.json``; a rerun must match it)."""
-    # The paper's fusion adds no key, so the results of studies made before the option still resume.
-    extra = {} if fusion == "eq33" else {"fusion": fusion}
     return {
-        **extra,
         "num_walks": num_walks,
         "seed": seed,
         "schemes": list(schemes),
@@ -229,25 +236,23 @@ def monte_carlo(
     out_dir: str | Path | None = None,
     config: Mapping | None = None,
     progress: bool | Callable[[str], None] = True,
-    fusion: str = "eq33",
 ) -> pd.DataFrame:
     """Run the Monte Carlo study (see the module docstring) and return its table.
 
     Args:
         scenario, params: the base `Scenario` and `PdrParams` (defaults: the paper's).
         schemes: any of `pdrjax.pdr.SCHEMES`.
-        grid: parameter grid, ``{"pdr.<field>" | "filter.<field>" | "sim.<field>": [values]}``.
+        grid: parameter grid, ``{"pdr.<path>" | "sim.<path>" | "magnetics.<field>": [values]}`` (e.g.
+            ``pdr.fusion.alpha``, ``sim.sensors.mag_noise_std``).
         num_walks, seed: walks ``0 … num_walks − 1`` of this seed.
         chunk_size: walks simulated and run at once (memory grows with it, not with ``num_walks``).
         out_dir: where finished chunks are kept (resume); None keeps everything in memory.
-        config: a flat mapping recorded in every row (e.g. the flattened Hydra config).
+        config: a flat mapping of settings recorded in every row (e.g. `flatten_settings` of the config).
         progress: print progress to stderr (True), not at all (False), or call this function.
-        fusion: the magnetometer schemes' heading fusion (`pdrjax.pdr.FUSIONS`: ``"eq33"``, the paper's,
-            or ``"robust"``); recorded in the ``fusion`` column.
 
     Returns:
-        A DataFrame, one row per walk × scheme × point: ``walk``, ``seed``, ``scheme``, ``point``, the
-        point's values, the metrics of `pdrjax.pdr.Metrics` (step scores flattened), ``num_steps``,
+        A DataFrame, one row per walk × scheme × point: ``walk``, ``seed``, ``scheme``, ``point``, every
+        parameter of the point (`parameter_columns`), the metrics of `pdrjax.pdr.Metrics` (step scores flattened), ``num_steps``,
         ``fit_result`` / ``fit_ok``, the ``config`` entries and the provenance (versions, git commit).
     """
     scenario = Scenario() if scenario is None else scenario
@@ -256,8 +261,6 @@ def monte_carlo(
     unknown = [s for s in schemes if s not in SCHEMES]
     if unknown or not schemes:
         raise ValueError(f"monte_carlo: schemes must be a non-empty subset of {SCHEMES}, got {schemes}")
-    if fusion not in FUSIONS:
-        raise ValueError(f"monte_carlo: fusion must be one of {FUSIONS}, got {fusion!r}")
     if not isinstance(num_walks, int) or num_walks < 1:
         raise ValueError(f"monte_carlo: num_walks must be a positive integer, got {num_walks!r}")
     if not isinstance(chunk_size, int) or chunk_size < 1:
@@ -268,18 +271,19 @@ def monte_carlo(
     config = dict(config or {})
     info = provenance()
     report = (lambda msg: print(msg, file=sys.stderr, flush=True)) if progress is True else progress
-    description = describe(scenario, params, schemes, grid, num_walks, seed, config, fusion)
+    description = describe(scenario, params, schemes, grid, num_walks, seed, config)
     chunk_dir = None if out_dir is None else prepare_out_dir(Path(out_dir), description)
 
     # Points that share a scenario are vmapped together: (scenario, stacked PdrParams, point indices).
     by_scenario: dict[tuple, list[int]] = {}
     for i, point in enumerate(points):
-        key = tuple(sorted((k, v) for k, v in point.items() if k.startswith("sim.")))
+        key = tuple(sorted((k, v) for k, v in point.items() if not k.startswith("pdr.")))
         by_scenario.setdefault(key, []).append(i)
     groups = [
         (applied[indices[0]][0], _stack([applied[i][1] for i in indices]), indices)
         for indices in by_scenario.values()
     ]
+    columns = [parameter_columns(*pair) for pair in applied]
 
     frames = []
     started = time.perf_counter()
@@ -296,9 +300,7 @@ def monte_carlo(
         for point_scenario, stacked, indices in groups:
             recordings, truths = _simulate_batch(point_scenario, keys)
             host_recordings, host_truths = jax.device_get((recordings, truths))
-            all_outputs = jax.device_get(
-                _run_batch(recordings, stacked, tuple(schemes), scenario.max_steps, fusion)
-            )
+            all_outputs = jax.device_get(_run_batch(recordings, stacked, tuple(schemes), scenario.max_steps))
             for scheme in schemes:
                 outputs = all_outputs[scheme]
                 for j, point_index in enumerate(indices):
@@ -307,9 +309,8 @@ def monte_carlo(
                             "walk": start + w,
                             "seed": seed,
                             "scheme": scheme,
-                            "fusion": fusion,
                             "point": point_index,
-                            **points[point_index],
+                            **columns[point_index],
                         }
                         row.update(
                             _score(_view(outputs, j, w), _view(host_recordings, w), _view(host_truths, w))

@@ -31,7 +31,16 @@ def bootstrap_ci(
 
 
 def _parameter_columns(table: pd.DataFrame) -> list[str]:
-    return [c for c in table.columns if c.split(".", 1)[0] in ("pdr", "filter", "sim")]
+    """The parameters that tell the points apart (those a grid swept): every parameter column
+    (``pdr.``, ``sim.``, ``magnetics.``) whose value differs between points."""
+    groups = ("pdr", "sim", "magnetics")
+    candidates = [c for c in table.columns if c.split(".", 1)[0] in groups]
+    per_point = table.groupby("point")[candidates].first() if candidates else None
+    return [c for c in candidates if per_point[c].nunique(dropna=False) > 1]
+
+
+def _cell(value) -> str:
+    return f"{value:g}" if isinstance(value, int | float | np.number) else str(value)
 
 
 def ordering_fraction(
@@ -103,7 +112,7 @@ def table_markdown(summary: pd.DataFrame, metric_label: str = "closed-loop error
         header.append("ordering holds")
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for _, row in summary.iterrows():
-        cells = [f"{row[p]:g}" for p in parameters]
+        cells = [_cell(row[p]) for p in parameters]
         cells += [
             row["scheme"],
             str(row["n"]),

@@ -1,29 +1,32 @@
-"""One experiment end to end: config → Monte Carlo table → summary, table 1 and figures on disk.
+"""Tasks: every experiment is a function ``(config, out_dir) -> TaskOutput`` selected by name.
 
-Files written to ``out_dir`` (each atomically: a temporary file, then a rename):
+``experiments/run.py`` is the one entry point: it composes the Hydra config (`compose` does the same
+from Python), applies its precision (`apply_precision`), and calls `run_task`, which picks
+``TASKS[config.experiment.task]``. So Hydra's sweeps, launchers (joblib, Submitit/Slurm), deterministic
+output folders, resume and provenance reach every task alike.
 
-- ``results.csv``: the tidy table of `monte_carlo` (with the flattened config and provenance);
-- ``summary.csv`` and ``table.md``: `summarize` per point and scheme, beside the paper's values;
-- ``study.json``: the configuration hash, the configuration and the provenance;
-- ``chunks/``: the finished chunks (what a rerun resumes from);
-- figures: ``calibration.png`` (paper fig. 2), ``trajectories.png`` (fig. 4), ``errors.png`` (the
-  closed-loop error distribution per scheme) and, for grids, ``sweep_<parameter>.png``.
-
-A rerun of a finished experiment in the same directory loads ``results.csv`` and recomputes nothing.
+Every task writes, atomically (a temporary file, then a rename), at least ``results.csv`` (its tidy
+table), ``summary.csv``, ``table.md`` and ``study.json`` (the configuration hash, the configuration and
+the provenance) to ``out_dir``; a rerun of a finished task in the same folder loads its results and
+recomputes nothing (figures already drawn are not drawn again).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import json
+import warnings
+from collections.abc import Callable
 from pathlib import Path
 
 import jax
+import jax.numpy as jnp
 import pandas as pd
 
 from pdrjax.pdr import run
 from pdrjax.sim import simulate
 from pdrjax.study import figures
-from pdrjax.study.config import Config, build, flatten
+from pdrjax.study.config import Config, build, flatten_settings
 from pdrjax.study.files import atomic_write
 from pdrjax.study.montecarlo import (
     apply_point,
@@ -33,13 +36,26 @@ from pdrjax.study.montecarlo import (
     prepare_out_dir,
     walk_keys,
 )
+from pdrjax.study.provenance import provenance
 from pdrjax.study.summary import PAPER_CLOSED_LOOP_PERCENT, summarize, table_markdown
 
-__all__ = ["ExperimentOutput", "run_experiment"]
+__all__ = [
+    "TASKS",
+    "TaskOutput",
+    "apply_precision",
+    "finished",
+    "monte_carlo_task",
+    "real_data_output",
+    "register_task",
+    "run_task",
+    "write_table",
+]
 
 
 @dataclasses.dataclass
-class ExperimentOutput:
+class TaskOutput:
+    """What a task hands back: its results table, summary, markdown table and files written."""
+
     table: pd.DataFrame
     summary: pd.DataFrame
     markdown: str
@@ -47,33 +63,93 @@ class ExperimentOutput:
     skipped: bool
 
 
-def _write_csv(frame: pd.DataFrame, path: Path) -> None:
-    atomic_write(path, lambda tmp: frame.to_csv(tmp, index=False))
+Task = Callable[[Config, Path], TaskOutput]
+TASKS: dict[str, Task] = {}
+"""The tasks by name (``experiment.task``)."""
 
 
-def _set_precision(precision: str) -> None:
-    jax.config.update("jax_enable_x64", precision == "float64")
+def register_task(name: str) -> Callable[[Task], Task]:
+    """Decorator: make a function ``(config, out_dir) -> TaskOutput`` the task ``name``."""
+
+    def register(function: Task) -> Task:
+        TASKS[name] = function
+        return function
+
+    return register
 
 
-def run_experiment(config: Config, out_dir: str | Path, *, progress=True) -> ExperimentOutput:
-    """Run (or, when already finished in ``out_dir``, load) the experiment a `Config` describes."""
-    out_dir = Path(out_dir)
-    _set_precision(config.study.precision)
+def apply_precision(config: Config) -> None:
+    """Set JAX's float precision to ``config.study.precision`` (float32 or float64). Call it before any
+    JAX computation, as the entry point does; the library never flips the global flag itself."""
+    jax.config.update("jax_enable_x64", config.study.precision == "float64")
+
+
+def _check_precision(config: Config) -> None:
+    running = str(jnp.zeros(()).dtype)
+    if running != config.study.precision:
+        warnings.warn(
+            f"study.precision is {config.study.precision} but JAX computes in {running}; call "
+            "pdrjax.study.apply_precision(config) before any JAX computation (experiments/run.py does)",
+            stacklevel=3,
+        )
+
+
+def run_task(config: Config, out_dir: str | Path, *, progress: bool = True) -> TaskOutput:
+    """Run (or, when already finished in ``out_dir``, load) the task ``config.experiment.task``."""
+    name = config.experiment.task
+    if name not in TASKS:
+        raise ValueError(f"config: experiment.task must be one of {sorted(TASKS)}, got {name!r}")
+    _check_precision(config)
+    return TASKS[name](config, Path(out_dir), progress=progress)
+
+
+def write_table(frame: pd.DataFrame, path: Path) -> Path:
+    """A table as CSV, atomically."""
+    return atomic_write(path, lambda tmp: frame.to_csv(tmp, index=False))
+
+
+def finished(out_dir: Path, description: dict) -> pd.DataFrame | None:
+    """The results table of a finished task with this description in ``out_dir``, or None.
+
+    The first call writes ``study.json`` (hash, description, provenance); a folder that holds another
+    configuration's results is refused (`pdrjax.study.montecarlo.prepare_out_dir`)."""
+    prepare_out_dir(out_dir, description)
+    results = out_dir / "results.csv"
+    return pd.read_csv(results) if results.exists() else None
+
+
+def _describe_config(config: Config) -> dict:
+    """What identifies a real-data task's results: the whole configuration but the figures switch."""
+    described = dataclasses.asdict(config)
+    described["study"].pop("figures", None)
+    return {"config": json.loads(json.dumps(described, default=str)), "hash_of": "config"}
+
+
+def _output(
+    config: Config, out_dir: Path, table: pd.DataFrame, summary: pd.DataFrame, markdown: str, skipped: bool
+) -> TaskOutput:
+    header = f"# {config.experiment.name}\n\n{config.experiment.description}\n\n"
+    markdown = header + markdown
+    files = [
+        write_table(table, out_dir / "results.csv") if not skipped else out_dir / "results.csv",
+        write_table(summary, out_dir / "summary.csv"),
+        atomic_write(out_dir / "table.md", lambda tmp: tmp.write_text(markdown)),
+    ]
+    return TaskOutput(table=table, summary=summary, markdown=markdown, files=files, skipped=skipped)
+
+
+@register_task("monte_carlo")
+def monte_carlo_task(config: Config, out_dir: Path, *, progress: bool = True) -> TaskOutput:
+    """The paper's Monte Carlo (and its sweeps): `pdrjax.study.monte_carlo` over ``config.study``'s
+    walks, schemes and grid; Table 1 beside the paper's values; figures ``calibration.png`` (paper
+    fig. 2), ``trajectories.png`` (fig. 4), ``errors.png`` and, for grids, ``sweep_<parameter>.png``."""
     scenario, params = build(config)
     study = config.study
-    flat = flatten(config)
-    results_path = out_dir / "results.csv"
-    if results_path.exists() and (out_dir / "study.json").exists():
-        # Refuses a directory that holds another configuration's results.
-        prepare_out_dir(
-            out_dir,
-            describe(
-                scenario, params, study.schemes, study.grid, study.num_walks, study.seed, flat, study.fusion
-            ),
-        )
-        table = pd.read_csv(results_path)
-        skipped = True
-    else:
+    settings = flatten_settings(config)
+    description = describe(scenario, params, study.schemes, study.grid, study.num_walks, study.seed, settings)
+    table = finished(out_dir, description)
+    skipped = table is not None
+    if not skipped:
         table = monte_carlo(
             scenario,
             params,
@@ -83,35 +159,51 @@ def run_experiment(config: Config, out_dir: str | Path, *, progress=True) -> Exp
             seed=study.seed,
             chunk_size=study.chunk_size,
             out_dir=out_dir,
-            config=flat,
+            config=settings,
             progress=progress,
-            fusion=study.fusion,
         )
-        _write_csv(table, results_path)
-        skipped = False
     summary = summarize(table)
-    markdown = f"# {config.experiment.name}\n\n{config.experiment.description}\n\n" + table_markdown(summary)
-    _write_csv(summary, out_dir / "summary.csv")
-    atomic_write(out_dir / "table.md", lambda tmp: tmp.write_text(markdown))
-    files = [results_path, out_dir / "summary.csv", out_dir / "table.md"]
+    output = _output(config, out_dir, table, summary, table_markdown(summary), skipped)
     if study.figures:
-        files += _figures(config, scenario, params, table, summary, out_dir)
-    return ExperimentOutput(table=table, summary=summary, markdown=markdown, files=files, skipped=skipped)
+        output.files += _figures(config, scenario, params, table, summary, out_dir)
+    return output
 
 
 def _figures(config: Config, scenario, params, table, summary, out_dir: Path) -> list[Path]:
+    """The task's figures; those already on disk from an earlier run of the same results are kept."""
     study = config.study
+    wanted = ["calibration.png", "trajectories.png", "errors.png"]
+    sweeps = [p for p in study.grid or {} if len(study.grid[p]) > 1]
+    wanted += [f"sweep_{p}.png" for p in sweeps]
+    if all((out_dir / name).exists() for name in wanted):
+        return [out_dir / name for name in wanted]
     point_scenario, point_params = apply_point(scenario, params, grid_points(study.grid)[0])
     key = walk_keys(study.seed, study.figure_walk, study.figure_walk + 1)[0]
     recording, truth = simulate(point_scenario, key=key)
     results = {s: run(recording, point_params, scheme=s, max_steps=scenario.max_steps) for s in study.schemes}
     any_result = next(iter(results.values()))
-    files = [
-        figures.calibration_figure(recording, any_result.fit, out_dir / "calibration.png"),
-        figures.trajectories_figure(results, truth, out_dir / "trajectories.png"),
-        figures.error_distribution_figure(table, out_dir / "errors.png", paper=PAPER_CLOSED_LOOP_PERCENT),
+    drawn = [
+        figures.calibration_figure(recording, any_result.fit),
+        figures.trajectories_figure(results, truth),
+        figures.error_distribution_figure(table, paper=PAPER_CLOSED_LOOP_PERCENT),
+        *(figures.sweep_figure(summary, p) for p in sweeps),
     ]
-    for parameter in study.grid or {}:
-        if len(study.grid[parameter]) > 1:
-            files.append(figures.sweep_figure(summary, parameter, out_dir / f"sweep_{parameter}.png"))
-    return files
+    return [figures.save_figure(fig, out_dir / name) for fig, name in zip(drawn, wanted, strict=True)]
+
+
+def real_data_output(
+    config: Config,
+    out_dir: Path,
+    compute: Callable[[], pd.DataFrame],
+    summarise: Callable[[pd.DataFrame], tuple[pd.DataFrame, str]],
+) -> TaskOutput:
+    """The common frame of a real-data task: load the finished table if the same configuration ran in
+    ``out_dir``, else ``compute`` it; then summarise (``(summary, markdown)``) and write the files."""
+    table = finished(out_dir, _describe_config(config))
+    skipped = table is not None
+    if not skipped:
+        table = compute()
+        for name, value in {**flatten_settings(config), **provenance()}.items():
+            table[name] = value
+    summary, markdown = summarise(table)
+    return _output(config, out_dir, table, summary, markdown, skipped)

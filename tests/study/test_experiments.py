@@ -1,4 +1,4 @@
-"""Hydra configs and entry points: composition, validation, an end-to-end run, a Submitit multirun."""
+"""Hydra configs and the one entry point: composition, strict keys, validation, one end-to-end multirun."""
 
 import os
 import subprocess
@@ -7,44 +7,34 @@ import sys
 import pandas as pd
 import pytest
 from _paths import ROOT
-from hydra import compose, initialize_config_dir
-from hydra.core.config_store import ConfigStore
+from hydra import compose as hydra_compose
+from hydra import initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
-from hydra.errors import ConfigCompositionException
-from omegaconf import OmegaConf
-from omegaconf.errors import ValidationError
 
-from pdrjax.study.config import Config, build, validate
+from pdrjax.study import TASKS, Config, build, collect, compose, run_task
+from pdrjax.study.compose import CONFIG_DIR, register_schema
 
-CONFIGS = ROOT / "configs"
-EXPERIMENTS = sorted(p.stem for p in (CONFIGS / "experiment").glob("*.yaml"))
-
-ConfigStore.instance().store(name="schema", node=Config)
-
-
-def _compose(overrides=()):
-    GlobalHydra.instance().clear()
-    with initialize_config_dir(config_dir=str(CONFIGS), version_base="1.3"):
-        return compose(config_name="config", overrides=list(overrides))
+EXPERIMENTS = sorted(p.stem for p in (CONFIG_DIR / "experiment").glob("*.yaml"))
+SIMULATED = [
+    "coverage",
+    "disturbances",
+    "paper",
+    "stress_drift",
+    "stress_noise",
+    "sweep_thresholds",
+    "sweep_weights",
+]
 
 
-def test_the_seven_experiments_exist():
-    assert EXPERIMENTS == [
-        "coverage",
-        "disturbances",
-        "paper",
-        "stress_drift",
-        "stress_noise",
-        "sweep_thresholds",
-        "sweep_weights",
-    ]
+def test_the_simulated_experiments_exist():
+    assert set(SIMULATED) <= set(EXPERIMENTS)
 
 
-@pytest.mark.parametrize("experiment", EXPERIMENTS)
-def test_every_experiment_composes_and_builds(experiment):
-    cfg = _compose([f"experiment={experiment}"])
-    config = OmegaConf.to_object(cfg)
+@pytest.mark.parametrize("experiment", SIMULATED)
+def test_every_simulated_experiment_composes_and_builds(experiment):
+    config = compose([f"experiment={experiment}"])
     assert isinstance(config, Config) and config.experiment.name == experiment
+    assert config.experiment.task in TASKS
     scenario, params = build(config)
     from pdrjax.study import apply_point, grid_points
 
@@ -56,29 +46,64 @@ def test_paper_defaults_are_the_librarys():
     from pdrjax.pdr import PdrParams
     from pdrjax.sim import Scenario
 
-    scenario, params = build(OmegaConf.to_object(_compose()))
-    assert scenario.walk_s == Scenario().walk_s and float(params.alpha) == float(PdrParams().alpha)
+    scenario, params = build(compose())
+    assert scenario.walk_s == Scenario().walk_s
+    assert float(params.fusion.alpha) == float(PdrParams().fusion.alpha)
+    assert float(params.bias_filter.process_std_uT) == float(PdrParams().bias_filter.process_std_uT)
     # The declination defaults to the simulated site's, as a user would enter the local value.
-    assert float(params.declination_rad) == pytest.approx(float(Scenario().field_declination_rad))
+    assert float(params.alignment.declination_rad) == pytest.approx(float(Scenario().field_declination_rad))
 
 
-def test_a_typo_fails_at_compose_time():
-    with pytest.raises(ConfigCompositionException):
-        _compose(["study.num_walk=3"])
-    with pytest.raises((ConfigCompositionException, ValidationError)):
-        _compose(["study.num_walks=many"])
+def test_strategies_are_chosen_by_name():
+    from pdrjax.pdr import FactoryCalibrated, Kim, Robust
+
+    _, params = build(
+        compose(["pdr.length.model=kim", "pdr.fusion.rule=robust", "pdr.alignment.gyro_bias=none"])
+    )
+    assert isinstance(params.length, Kim) and isinstance(params.fusion, Robust)
+    assert isinstance(params.alignment.gyro_bias, FactoryCalibrated)
+    _, phone = build(compose(["pdr=phone"]))
+    assert float(phone.steps.threshold_mps2) == pytest.approx(0.6) and float(phone.length.exponent) == 0.25
+
+
+def test_a_typo_fails_at_compose_time_even_with_plus():
+    with pytest.raises(Exception, match="num_walk"):
+        compose(["study.num_walk=3"])
+    # Hydra's own hint for a typo, "+key=value", must not be accepted silently either.
+    with pytest.raises(ValueError, match=r"unknown key 'study\.num_walk'.*num_walks"):
+        compose(["+study.num_walk=5"])
+    with pytest.raises(ValueError, match=r"unknown key 'pdr\.fusion\.gamma'"):
+        compose(["+pdr.fusion.gamma=1"])
+    with pytest.raises(Exception, match="num_walks"):
+        compose(["study.num_walks=many"])
 
 
 def test_impossible_values_raise_clear_errors():
-    config = OmegaConf.to_object(_compose(["study.num_walks=0"]))
     with pytest.raises(ValueError, match="num_walks must be ≥ 1"):
-        validate(config)
-    config = OmegaConf.to_object(_compose(["study.schemes=[uncalibrated,magic]"]))
+        compose(["study.num_walks=0"])
     with pytest.raises(ValueError, match="schemes must be"):
-        validate(config)
-    config = OmegaConf.to_object(_compose(["sim.sensors=XYZ"]))
-    with pytest.raises(ValueError, match=r"sim\.sensors"):
-        build(config)
+        compose(["study.schemes=[uncalibrated,magic]"])
+    with pytest.raises(ValueError, match=r"sim\.sensors\.preset"):
+        compose(["sim.sensors.preset=XYZ"])
+    with pytest.raises(ValueError, match=r"pdr\.length\.model must be one of"):
+        compose(["pdr.length.model=weinberg"])
+    # Values are checked by the library Module they feed, which names itself and the field.
+    with pytest.raises(ValueError, match="Eq33: alpha must be ≥ 0"):
+        build(compose(["pdr.fusion.alpha=-1"]))
+    with pytest.raises(ValueError, match=r"experiment\.task must be one of"):
+        run_task(compose(["experiment.task=magic"]), "unused")
+
+
+@pytest.mark.parametrize("launcher", ["local_parallel", "local_submitit", "slurm"])
+def test_the_launcher_presets_compose(launcher):
+    register_schema()
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(config_dir=str(CONFIG_DIR), version_base="1.3"):
+        cfg = hydra_compose(
+            config_name="config", overrides=[f"hydra/launcher={launcher}"], return_hydra_config=True
+        )
+    GlobalHydra.instance().clear()
+    assert "_target_" in cfg.hydra.launcher
 
 
 def _run(args, cwd):
@@ -93,11 +118,19 @@ def _run(args, cwd):
     )
 
 
-def test_end_to_end_run_writes_the_table_and_figures_and_a_rerun_skips(tmp_path):
-    args = ["sim=tiny", "study=tiny", f"hydra.run.dir={tmp_path / 'run'}"]
+def test_end_to_end_multirun_writes_tables_and_figures_and_a_rerun_skips(tmp_path):
+    """One process of the entry point: a two-point multirun (the basic launcher runs the jobs in turn
+    in this process, so the pipeline compiles once), then the same task resumed in-process."""
+    sweep = tmp_path / "sweep"
+    # float64 as in this test process, so that the in-process resume below sees the same parameters.
+    point = ["sim=tiny", "study=tiny", "study.precision=float64"]
+    args = ["-m", *point, "pdr.fusion.alpha=0.7,0.9", f"hydra.sweep.dir={sweep}"]
     done = _run(args, tmp_path)
     assert done.returncode == 0, done.stderr[-3000:]
-    out = tmp_path / "run"
+    jobs = sorted(p for p in sweep.iterdir() if p.is_dir() and (p / "results.csv").exists())
+    assert len(jobs) == 2 and all(
+        f"pdr.fusion.alpha={a}," in j.name for j, a in zip(jobs, (0.7, 0.9), strict=True)
+    )
     for name in [
         "results.csv",
         "summary.csv",
@@ -107,34 +140,27 @@ def test_end_to_end_run_writes_the_table_and_figures_and_a_rerun_skips(tmp_path)
         "trajectories.png",
         "errors.png",
     ]:
-        assert (out / name).exists(), name
-    table = pd.read_csv(out / "results.csv")
-    assert len(table) == 2 * 3 and "config.pdr.alpha" in table and "git_commit" in table
-    assert "| uncalibrated |" in (out / "table.md").read_text() and "6.51" in done.stdout
-    again = _run(args, tmp_path)
-    assert again.returncode == 0 and "already finished" in again.stdout
-    bad = _run(
-        ["sim=tiny", "study=tiny", "study.schemes=[magic]", f"hydra.run.dir={tmp_path / 'bad'}"], tmp_path
-    )
-    assert bad.returncode == 2 and "schemes must be" in bad.stderr
-
-
-def test_multirun_through_submitit_local_and_collect(tmp_path):
-    sweep = tmp_path / "sweep"
-    args = [
-        "-m",
-        "hydra/launcher=local_submitit",
-        "sim=tiny",
-        "study=tiny",
-        "study.num_walks=1",
-        "study.figures=false",
-        "pdr.alpha=0.7,0.9",
-        f"hydra.sweep.dir={sweep}",
-    ]
-    done = _run(args, tmp_path)
-    assert done.returncode == 0, done.stderr[-3000:]
-    from pdrjax.study import collect
-
+        assert (jobs[0] / name).exists(), name
+    table = pd.read_csv(jobs[0] / "results.csv")
+    assert len(table) == 2 * 3 and "git_commit" in table
+    assert set(table["pdr.fusion.alpha"]) == {0.7} and "config.pdr.fusion.alpha" not in table
+    assert "| uncalibrated |" in (jobs[0] / "table.md").read_text() and "6.51" in done.stdout
+    # The multirun says which point each printed table belongs to.
+    for job in jobs:
+        assert f"[paper: {job.name}]" in done.stdout
     merged = collect(sweep)
-    assert merged["job"].nunique() == 2 and len(merged) == 2 * 3
-    assert sorted(set(merged["config.pdr.alpha"])) == [0.7, 0.9]
+    assert merged["job"].nunique() == 2 and len(merged) == 2 * 2 * 3
+    assert sorted(set(merged["pdr.fusion.alpha"])) == [0.7, 0.9]
+    # Collected from the command line: the raw rows and the per-point summary beside them.
+    collected = subprocess.run(
+        [sys.executable, "-m", "pdrjax.study.collect", str(sweep)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert collected.returncode == 0, collected.stderr[-2000:]
+    summary = pd.read_csv(sweep / "collected_summary.csv")
+    assert len(summary) == 2 * 3 and set(summary["pdr.fusion.alpha"]) == {0.7, 0.9}
+    # Resume: the finished job is loaded, not recomputed.
+    again = run_task(compose([*point, "pdr.fusion.alpha=0.7"]), jobs[0], progress=False)
+    assert again.skipped and len(again.table) == len(table)

@@ -4,7 +4,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from pdrjax.pdr import PdrParams
+from pdrjax.pdr import PdrParams, Robust
 from pdrjax.sim import Scenario
 from pdrjax.study import (
     apply_point,
@@ -23,32 +23,39 @@ METRICS = ["closed_loop_percent", "final_error_m", "ate_m", "heading_rmse_rad", 
 
 
 def test_grid_points_are_the_cartesian_product():
-    points = grid_points({"pdr.alpha": [0.7, 0.9], "sim.drift_std_uT": [1, 2, 3]})
+    points = grid_points({"pdr.fusion.alpha": [0.7, 0.9], "sim.drift_std_uT": [1, 2, 3]})
     assert len(points) == 6
-    assert points[0] == {"pdr.alpha": 0.7, "sim.drift_std_uT": 1.0}
+    assert points[0] == {"pdr.fusion.alpha": 0.7, "sim.drift_std_uT": 1.0}
     assert grid_points(None) == [{}]
-    with pytest.raises(ValueError, match=r"start with 'pdr\.'"):
+    with pytest.raises(ValueError, match=r"start with one of \['pdr\.'"):
         grid_points({"alpha": [0.7]})
     with pytest.raises(ValueError, match="non-empty list"):
-        grid_points({"pdr.alpha": []})
+        grid_points({"pdr.fusion.alpha": []})
 
 
 def test_apply_point_sets_traced_fields_and_refuses_others():
-    scenario, params = apply_point(
-        TINY, PdrParams(), {"pdr.alpha": 0.6, "sim.sensors.mag_noise_std": 2.0, "filter.tilt_gain": 0.1}
-    )
-    assert float(params.alpha) == 0.6 and float(params.tilt_gain) == 0.1
+    point = {
+        "pdr.fusion.alpha": 0.6,
+        "sim.sensors.mag_noise_std": 2.0,
+        "pdr.alignment.tilt_gain": 0.1,
+        "magnetics.hard_iron_max_uT": 20.0,
+    }
+    scenario, params = apply_point(TINY, PdrParams(), point)
+    assert float(params.fusion.alpha) == 0.6 and float(params.alignment.tilt_gain) == 0.1
     assert float(scenario.sensors.mag_noise_std) == 2.0
+    assert float(scenario.error_ranges.hard_iron_max_uT) == 20.0
     with pytest.raises(ValueError, match="static"):
         apply_point(TINY, PdrParams(), {"sim.walk_s": 30.0})
     with pytest.raises(ValueError, match="has no field 'alfa'"):
-        apply_point(TINY, PdrParams(), {"pdr.alfa": 0.6})
+        apply_point(TINY, PdrParams(), {"pdr.fusion.alfa": 0.6})
+    with pytest.raises(ValueError, match="not a scalar parameter"):
+        apply_point(TINY, PdrParams(), {"pdr.fusion": 0.6})
 
 
 @pytest.fixture(scope="module")
 def small_table():
     return monte_carlo(
-        TINY, num_walks=2, chunk_size=2, grid={"pdr.alpha": [0.7, 0.9]}, seed=3, progress=False
+        TINY, num_walks=2, chunk_size=2, grid={"pdr.fusion.alpha": [0.7, 0.9]}, seed=3, progress=False
     )
 
 
@@ -56,7 +63,10 @@ def test_one_row_per_walk_scheme_and_point_with_metrics_and_provenance(small_tab
     table = small_table
     assert len(table) == 2 * 3 * 2
     assert set(table["scheme"]) == {"uncalibrated", "initial", "online"}
-    assert sorted(set(table["pdr.alpha"])) == [0.7, 0.9]
+    assert sorted(set(table["pdr.fusion.alpha"])) == [0.7, 0.9]
+    # One column per parameter, holding the value used: the swept one and every other, by its path.
+    assert table["pdr.length.tau"].eq(0.28).all() and set(table["pdr.fusion"]) == {"eq33"}
+    assert not [c for c in table.columns if c.startswith("config.")]
     for column in [*METRICS, "fit_result", "fit_ok", "num_steps", "git_commit", "jax_version", "seed"]:
         assert column in table, column
     assert np.isfinite(table[METRICS].to_numpy(float)).all()
@@ -65,7 +75,7 @@ def test_one_row_per_walk_scheme_and_point_with_metrics_and_provenance(small_tab
 
 def test_results_are_deterministic_and_independent_of_the_chunking(small_table):
     again = monte_carlo(
-        TINY, num_walks=2, chunk_size=1, grid={"pdr.alpha": [0.7, 0.9]}, seed=3, progress=False
+        TINY, num_walks=2, chunk_size=1, grid={"pdr.fusion.alpha": [0.7, 0.9]}, seed=3, progress=False
     )
     pd.testing.assert_frame_equal(small_table[METRICS], again[METRICS])
 
@@ -83,7 +93,7 @@ def test_an_interrupted_run_resumes_without_repeating_work(tmp_path, monkeypatch
     def stop_after_first_chunk(message):
         raise KeyboardInterrupt(message)
 
-    kwargs = dict(num_walks=2, chunk_size=1, grid={"pdr.alpha": [0.7, 0.9]}, seed=3, out_dir=tmp_path)
+    kwargs = dict(num_walks=2, chunk_size=1, grid={"pdr.fusion.alpha": [0.7, 0.9]}, seed=3, out_dir=tmp_path)
     with pytest.raises(KeyboardInterrupt):
         monte_carlo(TINY, progress=stop_after_first_chunk, **kwargs)
     chunks = sorted((tmp_path / "chunks").glob("*.csv"))
@@ -105,13 +115,13 @@ def test_bad_arguments_raise_clear_errors():
         monte_carlo(TINY, num_walks=0, progress=False)
     with pytest.raises(ValueError, match="chunk_size"):
         monte_carlo(TINY, num_walks=1, chunk_size=0, progress=False)
-    with pytest.raises(ValueError, match="fusion must be one of"):
-        monte_carlo(TINY, num_walks=1, fusion="magic", progress=False)
+    with pytest.raises(ValueError, match=r"grid: pdr\.fusion\.gamma"):
+        monte_carlo(TINY, num_walks=1, grid={"pdr.fusion.gamma": [1.0]}, progress=False)
 
 
 def test_robust_fusion_runs_in_the_batch_and_is_recorded(small_table):
-    robust = monte_carlo(TINY, schemes=["online"], num_walks=2, fusion="robust", progress=False)
-    assert set(robust["fusion"]) == {"robust"} and set(small_table["fusion"]) == {"eq33"}
+    robust = monte_carlo(TINY, PdrParams(fusion=Robust()), schemes=["online"], num_walks=2, progress=False)
+    assert set(robust["pdr.fusion"]) == {"robust"} and set(small_table["pdr.fusion"]) == {"eq33"}
     assert np.isfinite(robust["closed_loop_percent"]).all() and (robust["num_steps"] > 10).all()
 
 

@@ -1,0 +1,16 @@
+# A hand-held phone (the IPIN 2023 Track 3 logs): the gyroscope is trusted as delivered (the driver
+# removes its bias; the "still" phase is a hand that slowly turns), gravity-aided tilt correction, the
+# declination of the IPIN 2023 site (Nuremberg, 49.46 N, 11.11 E: ≈ +4° in 2023, WMM2020 = 0.0698 rad),
+# a step threshold of 0.6 m/s² and Weinberg's p = 1/4 as in the IPIN reference measurement (a hand-held
+# phone sees more acceleration noise than a waist-worn sensor: +0.2 m/s² counts 5–15 % extra steps on
+# these logs); τ = 0.45 is that measurement's fit on the eight development logs, a starting point for
+# the fit task.
+steps:
+  threshold_mps2: 0.6
+length:
+  tau: 0.45
+  exponent: 0.25
+alignment:
+  gyro_bias: none
+  tilt_gain: 0.1
+  declination_rad: 0.06981317007977318
