@@ -220,7 +220,11 @@ class StudyConfig:
     """Settings of the task: ``num_walks``/``seed``/``chunk_size``/``schemes``/``grid`` (`monte_carlo`),
     ``precision`` (float32 or float64, applied by the entry point), ``figures``, ``figure_walk`` (the
     walk drawn in the calibration and trajectory figures), ``distort_seed`` (ipin_eval: add a known
-    magnetometer error), ``fit_names`` and ``fit_max_steps`` (fit)."""
+    magnetometer error), ``fit_names`` and ``fit_max_steps`` (fit: `PdrParams` paths and
+    Levenberg–Marquardt iterations), ``sync`` and ``warmup_s`` (tyrex_heading: the capture time
+    alignment scored, ``file`` or ``gyro``, and the seconds not scored after the first sample),
+    ``truth_deg`` and ``phone_gyro`` (disturbance_mc: the field turn that counts as disturbed, and a
+    phone's gyro trusted as delivered instead of the still-phase bias removal)."""
 
     num_walks: int = 50
     seed: int = 0
@@ -235,6 +239,10 @@ class StudyConfig:
         default_factory=lambda: ["length.tau", "fusion.alpha", "fusion.beta", "fusion.lam"]
     )
     fit_max_steps: int = 20
+    sync: str = "file"
+    warmup_s: float = 5.0
+    truth_deg: float = 3.0
+    phone_gyro: bool = False
 
 
 @dataclass

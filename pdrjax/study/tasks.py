@@ -14,6 +14,7 @@ recomputes nothing (figures already drawn are not drawn again).
 from __future__ import annotations
 
 import dataclasses
+import importlib
 import json
 import warnings
 from collections.abc import Callable
@@ -44,6 +45,7 @@ __all__ = [
     "TaskOutput",
     "apply_precision",
     "finished",
+    "load_tasks",
     "monte_carlo_task",
     "real_data_output",
     "register_task",
@@ -65,7 +67,10 @@ class TaskOutput:
 
 Task = Callable[[Config, Path], TaskOutput]
 TASKS: dict[str, Task] = {}
-"""The tasks by name (``experiment.task``)."""
+"""The tasks by name (``experiment.task``); the real-data and disturbance tasks register when their
+modules (`TASK_MODULES`) are imported, which `run_task` does."""
+TASK_MODULES = ("ipin", "ipol", "tyrex", "disturbances")
+"""Modules of ``pdrjax.study`` that define tasks besides the Monte Carlo."""
 
 
 def register_task(name: str) -> Callable[[Task], Task]:
@@ -94,8 +99,16 @@ def _check_precision(config: Config) -> None:
         )
 
 
+def load_tasks() -> dict[str, Task]:
+    """Import every task module (registering its tasks) and return `TASKS`."""
+    for module in TASK_MODULES:
+        importlib.import_module(f"pdrjax.study.{module}")
+    return TASKS
+
+
 def run_task(config: Config, out_dir: str | Path, *, progress: bool = True) -> TaskOutput:
     """Run (or, when already finished in ``out_dir``, load) the task ``config.experiment.task``."""
+    load_tasks()
     name = config.experiment.task
     if name not in TASKS:
         raise ValueError(f"config: experiment.task must be one of {sorted(TASKS)}, got {name!r}")
