@@ -221,7 +221,7 @@ class StudyConfig:
     ``precision`` (float32 or float64, applied by the entry point), ``figures``, ``figure_walk`` (the
     walk drawn in the calibration and trajectory figures), ``distort_seed`` (ipin_eval: add a known
     magnetometer error), ``fit_names`` and ``fit_max_steps`` (fit: `PdrParams` paths and
-    Levenberg–Marquardt iterations), ``sync`` and ``warmup_s`` (tyrex_heading: the capture time
+    Levenberg–Marquardt iterations; ipin_eval: ``fit_json``, a fit's values to start from), ``sync`` and ``warmup_s`` (tyrex_heading: the capture time
     alignment scored, ``file`` or ``gyro``, and the seconds not scored after the first sample),
     ``truth_deg`` and ``phone_gyro`` (disturbance_mc: the field turn that counts as disturbed, and a
     phone's gyro trusted as delivered instead of the still-phase bias removal)."""
@@ -239,6 +239,7 @@ class StudyConfig:
         default_factory=lambda: ["length.tau", "fusion.alpha", "fusion.beta", "fusion.lam"]
     )
     fit_max_steps: int = 20
+    fit_json: str | None = None
     sync: str = "file"
     warmup_s: float = 5.0
     truth_deg: float = 3.0

@@ -7,7 +7,14 @@ from collections.abc import Sequence
 import numpy as np
 import pandas as pd
 
-__all__ = ["PAPER_CLOSED_LOOP_PERCENT", "bootstrap_ci", "ordering_fraction", "summarize", "table_markdown"]
+__all__ = [
+    "PAPER_CLOSED_LOOP_PERCENT",
+    "bootstrap_ci",
+    "frame_markdown",
+    "ordering_fraction",
+    "summarize",
+    "table_markdown",
+]
 
 # The paper's table 1: closed-loop error of the 350 m walk, % of the distance.
 PAPER_CLOSED_LOOP_PERCENT = {"uncalibrated": 6.51, "initial": 3.14, "online": 0.34}
@@ -125,4 +132,17 @@ def table_markdown(summary: pd.DataFrame, metric_label: str = "closed-loop error
         if "ordering_fraction" in summary:
             cells.append(f"{100 * row['ordering_fraction']:.0f} %")
         lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def frame_markdown(frame: pd.DataFrame, digits: int = 2) -> str:
+    """Any table as markdown, numbers rounded to ``digits`` (no extra dependency)."""
+
+    def cell(value) -> str:
+        if isinstance(value, float | np.floating):
+            return "" if np.isnan(value) else f"{value:.{digits}f}"
+        return str(value)
+
+    lines = ["| " + " | ".join(map(str, frame.columns)) + " |", "|" + "---|" * len(frame.columns)]
+    lines += ["| " + " | ".join(cell(v) for v in row) + " |" for row in frame.itertuples(index=False)]
     return "\n".join(lines) + "\n"

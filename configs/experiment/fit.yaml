@@ -1,0 +1,16 @@
+# @package _global_
+# Step length and fusion weights fitted to IPIN logs, cross-validated by route; writes fit.json:
+#   python experiments/run.py experiment=fit data.path=/path/to/ipin2023_track3
+defaults:
+  - override /data: ipin
+  - override /pdr: phone
+experiment:
+  task: fit
+  name: fit_ipin
+  description: "Cross-validated fit of step length and fusion weights to IPIN logs (gradient vs random search)."
+study:
+  schemes: [uncalibrated, initial, online, gyro_only]
+  fit_names: [length.tau, fusion.alpha, fusion.beta, fusion.lam]
+  fit_max_steps: 20
+  precision: float64
+  figures: false
