@@ -42,10 +42,10 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
-from pdrjax._params import number, require
 from pdrjax._platform import is_traced
 from pdrjax.filters import DEFAULT_SCHEME, AdditiveNoiseModel, FilterResult, SigmaPointScheme, ukf_filter
 from pdrjax.filters.linalg import PACKED_COLS, PACKED_ROWS, unpack_symmetric3
+from pdrjax.params import number, require
 
 __all__ = [
     "DEFAULT_GATE_PROBABILITY",

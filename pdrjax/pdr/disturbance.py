@@ -32,7 +32,7 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
 from pdrjax import geometry
-from pdrjax._params import number, require
+from pdrjax.params import number, require
 from pdrjax.pdr.heading import magnetic_heading
 
 __all__ = ["REASONS", "Disturbance", "DisturbanceTests", "body_geometry", "detect_disturbance", "inclination"]

@@ -23,10 +23,10 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
-from pdrjax._params import number, require
 from pdrjax._platform import is_traced
 from pdrjax.geometry import angle_diff, wrap_angle
 from pdrjax.magnetics import ResidualBiasFilter
+from pdrjax.params import number, require
 from pdrjax.pdr.relaxation import gate
 
 __all__ = ["Eq33", "FusionInputs", "GyroOnly", "HeadingFusion", "MagOnly", "fuse_at_steps"]

@@ -19,7 +19,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
 from pdrjax import geometry
-from pdrjax._params import number, require
+from pdrjax.params import number, require
 
 __all__ = [
     "GYRO_BIAS_SOURCES",

@@ -82,7 +82,7 @@ class PdrParams(eqx.Module):
         alignment: `Alignment` (gyro-bias source, tilt gain, declination).
 
     A parameter is named by its path, e.g. ``"fusion.alpha"`` or ``"length.tau"``, in sweeps, fits and
-    results tables (`pdrjax._params.set_paths`).
+    results tables (`pdrjax.params.set_paths`).
     """
 
     steps: StepDetection = eqx.field(default_factory=StepDetection)

@@ -39,8 +39,8 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Bool, Float
 
 from pdrjax import geometry
-from pdrjax._params import number, require
 from pdrjax.magnetics import BiasTrack, EllipsoidFit, ResidualBiasFilter
+from pdrjax.params import number, require
 from pdrjax.pdr.disturbance import (
     Disturbance,
     DisturbanceTests,

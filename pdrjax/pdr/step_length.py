@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from pdrjax._params import number, require
+from pdrjax.params import number, require
 from pdrjax.pdr.relaxation import safe_power
 from pdrjax.pdr.steps import Steps
 

@@ -24,8 +24,8 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
-from pdrjax._params import number, require
 from pdrjax._platform import is_traced
+from pdrjax.params import number, require
 from pdrjax.pdr.filtering import butter2_lowpass, filtfilt
 from pdrjax.pdr.relaxation import gate
 

@@ -23,7 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 
-from pdrjax._params import get_path, set_paths
+from pdrjax.params import get_path, set_paths
 from pdrjax.pdr import PdrParams, fit_calibration, run, run_smooth
 from pdrjax.types import Recording
 

@@ -33,9 +33,9 @@ import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 
-from pdrjax._params import set_paths
 from pdrjax.evaluate import PhoneOrientation, drive_with_heading, score_landmarks, track_at_landmarks
 from pdrjax.io import load_ipin
+from pdrjax.params import set_paths
 from pdrjax.pdr import PdrParams, run_schemes
 from pdrjax.sim import distort_recording
 from pdrjax.study.config import Config, build_params

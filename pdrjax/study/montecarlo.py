@@ -32,9 +32,9 @@ import jax.random as jr
 import numpy as np
 import pandas as pd
 
-from pdrjax._params import flatten, set_paths
 from pdrjax.evaluate import score_walk
 from pdrjax.magnetics.ellipsoid import FitResult
+from pdrjax.params import flatten, set_paths
 from pdrjax.pdr import SCHEMES, PdrParams, run_schemes
 from pdrjax.sim import Scenario, simulate
 from pdrjax.study.files import atomic_write

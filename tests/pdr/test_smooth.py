@@ -6,7 +6,7 @@ import jax.random as jr
 import numpy as np
 import pytest
 
-from pdrjax._params import get_path, set_paths
+from pdrjax.params import get_path, set_paths
 from pdrjax.pdr import (
     STEP_LENGTH_MODELS,
     Alignment,
