@@ -42,7 +42,7 @@ from pdrjax.study.config import Config, build_params
 from pdrjax.study.files import atomic_write
 from pdrjax.study.fitting import cross_validate, fit_pdr_params
 from pdrjax.study.summary import frame_markdown
-from pdrjax.study.tasks import TaskOutput, real_data_output, register_task, write_table
+from pdrjax.study.tasks import TaskOutput, real_data_output, register_task, require_path, write_table
 from pdrjax.types import stack_recordings
 
 __all__ = [
@@ -58,18 +58,7 @@ __all__ = [
 
 PHONE = PhoneOrientation("phone_ahrs")  # Android's AHRS lines: a heading from magnetic north
 SCORES = ["closed_loop_percent", "landmark_rmse_m", "aligned_rmse_m"]
-
-
-def require_path(config: Config, task: str, example: str) -> Path:
-    """``data.path`` as a Path, or a ValueError naming the override to give."""
-    if not config.data.path:
-        raise ValueError(
-            f"data.path is required for task {task}: pass data={config.data.kind} data.path=/path/to/{example}"
-        )
-    path = Path(config.data.path)
-    if not path.exists():
-        raise ValueError(f"data.path {path} does not exist (task {task})")
-    return path
+IPIN_HINT = "/path/to/ipin2023_track3 (the repository vendors two logs in data/ipin2023_track3)"
 
 
 def ipin_logs(directory: Path) -> list[Path]:
@@ -150,7 +139,7 @@ def summary_table(frame: pd.DataFrame) -> str:
 @register_task("ipin_eval")
 def ipin_eval_task(config: Config, out_dir: Path, *, progress: bool = True) -> TaskOutput:
     """pdrjax's schemes and the phone's AHRS on IPIN logs, scored against the landmarks (module docstring)."""
-    paths = ipin_logs(require_path(config, "ipin_eval", "ipin2023_track3"))
+    paths = ipin_logs(require_path(config, "ipin_eval", IPIN_HINT))
     params = ipin_params(config)
 
     def compute() -> pd.DataFrame:
@@ -207,7 +196,7 @@ def _load_batch(paths: list[Path], fs: float | None):
 def ipin_fit_task(config: Config, out_dir: Path, *, progress: bool = True) -> TaskOutput:
     """Cross-validated fitting of ``study.fit_names`` to IPIN logs, and ``fit.json`` (module docstring)."""
     names = list(config.study.fit_names)
-    paths, num_routes = interleave_by_route(ipin_logs(require_path(config, "fit", "ipin2023_track3")))
+    paths, num_routes = interleave_by_route(ipin_logs(require_path(config, "fit", IPIN_HINT)))
     start = ipin_params(config)
     schemes = tuple(config.study.schemes)
 

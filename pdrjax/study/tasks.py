@@ -49,6 +49,7 @@ __all__ = [
     "monte_carlo_task",
     "real_data_output",
     "register_task",
+    "require_path",
     "run_task",
     "write_table",
 ]
@@ -114,6 +115,19 @@ def run_task(config: Config, out_dir: str | Path, *, progress: bool = True) -> T
         raise ValueError(f"config: experiment.task must be one of {sorted(TASKS)}, got {name!r}")
     _check_precision(config)
     return TASKS[name](config, Path(out_dir), progress=progress)
+
+
+def require_path(config: Config, task: str, hint: str) -> Path:
+    """``data.path`` as a Path, or a ValueError that names the override to give (``hint``: what the
+    path should be, e.g. ``/path/to/ipin2023_track3``)."""
+    if not config.data.path:
+        raise ValueError(
+            f"data.path is required for task {task}: pass data={config.data.kind} data.path={hint}"
+        )
+    path = Path(config.data.path)
+    if not path.exists():
+        raise ValueError(f"data.path {path} does not exist (task {task})")
+    return path
 
 
 def write_table(frame: pd.DataFrame, path: Path) -> Path:
