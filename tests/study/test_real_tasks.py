@@ -1,0 +1,95 @@
+"""The tasks ipol_steps, tyrex_heading and disturbance_mc, in process on the vendored data (small sizes):
+their tables, a rerun in the same folder loads them, and a missing data.path names the override."""
+
+import numpy as np
+import pandas as pd
+import pytest
+from _paths import DATA
+
+from pdrjax.study import compose, run_task
+
+IPOL = DATA / "ipol_gait_lowback"
+TYREX = DATA / "tyrex_walk_excerpt"
+TYREX_CALIB = DATA / "tyrex_calib_mag"
+# The tests run in float64 (tests/conftest.py); ipol_steps runs in float32 by default.
+IPOL_STEPS = ["experiment=ipol_steps", "study.precision=float64"]
+
+
+def run_twice(overrides, out_dir):
+    config = compose(overrides)
+    first = run_task(config, out_dir, progress=False)
+    assert not first.skipped
+    for name in ("results.csv", "summary.csv", "table.md", "study.json"):
+        assert (out_dir / name).exists()
+    again = run_task(config, out_dir, progress=False)
+    assert again.skipped and again.markdown == first.markdown
+    return first
+
+
+def test_ipol_steps_scores_every_vendored_trial(tmp_path):
+    output = run_twice([*IPOL_STEPS, f"data.path={IPOL}"], tmp_path)
+    table = output.table
+    assert list(table.columns[:5]) == ["trial", "subject", "f1", "precision", "recall"]
+    assert sorted(table.trial) == ["1-1", "11-1", "13-5"] and sorted(table.subject) == [1, 11, 13]
+    assert np.all((table[["f1", "precision", "recall"]] > 0.9) & (table[["f1", "precision", "recall"]] <= 1))
+    # The detector's parameters are recorded, and the summary line is the old script's.
+    assert table["pdr.steps.threshold_mps2"].iloc[0] == pytest.approx(0.2)
+    assert f"3 trials in {IPOL}: mean F1 {table.f1.mean():.4f}, min {table.f1.min():.4f}" in output.markdown
+    assert list(output.summary.group) == ["all", "subject 1", "subject 11", "subject 13"]
+
+
+def test_ipol_steps_uses_the_configured_detector(tmp_path):
+    strict = run_task(
+        compose([*IPOL_STEPS, f"data.path={IPOL}", "pdr.steps.threshold_mps2=3.0"]),
+        tmp_path,
+        progress=False,
+    )
+    assert strict.table.recall.mean() < 0.9  # a 3 m/s² threshold misses steps the default finds
+
+
+def test_tyrex_heading_on_the_excerpt(tmp_path):
+    pytest.importorskip("imufusion")
+    overrides = [
+        "experiment=tyrex_heading",
+        f"data.path={TYREX}",
+        f"data.calibration_path={TYREX_CALIB}",
+        "study.warmup_s=2.0",
+    ]
+    output = run_twice(overrides, tmp_path)
+    table = output.table
+    methods = ["rv", "fus_ell", "fus_rej", "gyro", "pdrjax_robust", "pdrjax_no_detection"]
+    walk = table[table.walk == "Thibaud_Nexus5_NoDist_Texting"]
+    assert list(walk.method) == methods and set(walk.calib) == {"calib_mag_Nexus5_d1"}
+    pooled = table[table.walk == "pooled all"]
+    assert list(pooled.method) == methods  # one walk: no NoDist / Dist groups
+    scores = ["n", "rmse_deg", "max_deg", "rmse_start_deg", "rmse_1s_deg", "max_1s_deg"]
+    assert np.isfinite(table[scores].to_numpy(float)).all() and (table.n > 500).all()
+    assert list(output.summary.walk.unique()) == ["pooled all"]
+    checks = pd.read_csv(tmp_path / "checks.csv")
+    assert list(checks.walk) == ["Thibaud_Nexus5_NoDist_Texting"] and checks.scored_frames[0] > 500
+    assert "pooled:" in output.markdown and "per walk:" in output.markdown
+
+
+def test_disturbance_mc_one_short_walk(tmp_path):
+    overrides = ["experiment=disturbance_mc", "sim=tiny", "sim.walk_s=40", "study.num_walks=1"]
+    output = run_twice(overrides, tmp_path)
+    table = output.table
+    assert len(table) == 1 and table.seed[0] == 0
+    scores = ["precision", "recall", "rmse_robust_deg", "rmse_no_detection_deg", "rmse_gyro_deg"]
+    assert np.isfinite(table[scores].to_numpy(float)).all()
+    assert table.count_tested[0] > 0 and table["pdr.fusion"][0] == "robust"
+    assert table["sim.disturbance_scale"][0] == 10.0
+    assert not (tmp_path / "walks.partial.csv").exists()
+    assert set(output.summary.columns) == {"metric", "mean", "median"}
+
+
+@pytest.mark.parametrize(
+    ("experiment", "hint"),
+    [
+        ("ipol_steps", "data=ipol data.path=/path/to/ipol_gait_lowback"),
+        ("tyrex_heading", "data=tyrex data.path=/path/to/tyrex_attitude"),
+    ],
+)
+def test_a_missing_data_path_names_the_override(tmp_path, experiment, hint):
+    with pytest.raises(ValueError, match=f"data.path is required for task {experiment}: pass {hint}"):
+        run_task(compose([f"experiment={experiment}", "study.precision=float64"]), tmp_path, progress=False)
