@@ -3,8 +3,9 @@
 What is measured (one run, same machine, walks of the paper's scenario with the dipoles x ``--scale``):
 
 - **pipeline, Eq. 33 vs robust**: ``pdrjax.study.montecarlo._run_batch`` (the vmapped pipeline that
-  `monte_carlo` runs) for the ``online`` scheme on ``--walks`` pre-simulated walks, ``fusion="eq33"``
-  and ``fusion="robust"``, after a warm-up call each (compile time printed separately): walks/s.
+  `monte_carlo` runs) for the ``online`` scheme on ``--walks`` pre-simulated walks, with
+  ``PdrParams(fusion=Eq33())`` and ``PdrParams(fusion=Robust())``, after a warm-up call each (compile
+  time printed separately): walks/s.
 - **heading filter alone**: ``pdrjax.pdr.heading_filter`` vmapped over the walks' gyro and magnetic
   headings (from `robust_heading`), against a per-sample NumPy loop of the same filter
   (`numpy_heading_filter`, float64) on the first walk: samples/s and the largest heading difference.
@@ -82,32 +83,41 @@ def main() -> None:
     import numpy as np
 
     from pdrjax import geometry
-    from pdrjax.pdr import HeadingFilterParams, PdrParams, fit_calibration, heading_filter, robust_heading
+    from pdrjax.pdr import (
+        Eq33,
+        HeadingFilterParams,
+        PdrParams,
+        Robust,
+        fit_calibration,
+        heading_filter,
+        robust_heading,
+    )
     from pdrjax.sim import Scenario
     from pdrjax.study.montecarlo import _run_batch, _simulate_batch, walk_keys
 
     scenario = Scenario(disturbance_scale=args.scale)
     recordings, _ = _simulate_batch(scenario, walk_keys(0, 0, args.walks))
     jax.block_until_ready(recordings)
-    params = jax.tree.map(lambda x: jnp.asarray([x]), PdrParams())
     samples = recordings.t.shape[1]
     print(f"{platform.processor() or platform.machine()}, jax {jax.__version__}, {args.precision}")
     print(f"{args.walks} walks x {samples} samples, dipoles x {args.scale}")
 
-    for fusion in ("eq33", "robust"):
+    for fusion in (Eq33(), Robust()):
+        # One parameter point (the leading axis _run_batch vmaps over) with this heading fusion.
+        params = jax.tree.map(lambda x: jnp.asarray([x]), PdrParams(fusion=fusion))
         start = time.perf_counter()
-        jax.block_until_ready(_run_batch(recordings, params, ("online",), scenario.max_steps, fusion))
+        jax.block_until_ready(_run_batch(recordings, params, ("online",), scenario.max_steps))
         first = time.perf_counter() - start
         start = time.perf_counter()
-        jax.block_until_ready(_run_batch(recordings, params, ("online",), scenario.max_steps, fusion))
+        jax.block_until_ready(_run_batch(recordings, params, ("online",), scenario.max_steps))
         steady = time.perf_counter() - start
         print(
-            f"pipeline online, fusion={fusion:6s}: {args.walks / steady:7.2f} walks/s (compile {first - steady:.1f} s)"
+            f"pipeline online, fusion={fusion.name:6s}: {args.walks / steady:7.2f} walks/s (compile {first - steady:.1f} s)"
         )
 
     # The filter alone: headings of every walk from robust_heading (outside the timing).
     one = [jax.tree.map(lambda x, i=i: x[i], recordings) for i in range(args.walks)]
-    outs = [robust_heading(r, fit_calibration(r), gyro_bias="still") for r in one]
+    outs = [robust_heading(r, fit_calibration(r)) for r in one]
     gyro = jnp.stack([o.gyro_heading_rad for o in outs])
     mag = jnp.stack([o.mag_heading_rad for o in outs])
     trusted = jnp.stack([~o.disturbance.disturbed for o in outs])

@@ -34,8 +34,8 @@ def test_trials_load_onto_the_packet_counter_clock(name):
 
 
 def test_default_step_detection_matches_the_labelled_heel_strikes():
-    # Measured on all 76 IPOL trials (experiments/ipol_step_f1.py DIR): mean F1 0.978, min 0.933. On these
-    # three: 1.000, 0.968, 0.974.
+    # Measured on all 76 IPOL trials (experiments/run.py experiment=ipol_steps data.path=DIR): mean F1
+    # 0.978, min 0.933. On these three: 1.000, 0.968, 0.974.
     scores = []
     for name in TRIALS:
         recording, reference = load_ipol(IPOL / f"{name}_lb.txt")
