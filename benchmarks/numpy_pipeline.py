@@ -14,7 +14,7 @@ time, in float64 NumPy, for `bench_montecarlo.py` to time against pdrjax:
 2. **online** (residual bias, paper Eq. 11–24): a per-sample Python loop UKF on the 3-D bias ``w``,
    random-walk process ``P⁻ = P + σ_ρ² I``, measurement ``|M − w|²`` against ``F²`` with
    ``R = (2 F σ_m)² + 6 σ_m⁴``, Julier sigma points (κ = 0) redrawn from the prior with
-   ``numpy.linalg.cholesky``; prior ``w = 0``, ``P = 5² I``; σ_ρ = 0.01 µT, σ_m = 0.7 µT (`PdrParams`);
+   ``numpy.linalg.cholesky``; prior ``w = 0``, ``P = 5² I``; σ_ρ = 0.04 µT, σ_m = 0.7 µT (`pdrjax.magnetics.ResidualBiasFilter`);
    updates only during the walk; corrected field ``M − ŵ_k`` (mirrors `pdrjax.magnetics.online`);
 3. **alignment** on the still phase before the walk: gyro bias = mean rate, roll/pitch from the mean
    specific force, heading = tilt-compensated magnetic heading of the mean (corrected) field
@@ -26,7 +26,7 @@ time, in float64 NumPy, for `bench_montecarlo.py` to time against pdrjax:
 5. **steps** (`pdrjax.pdr.steps`): ``scipy.signal`` 2nd-order Butterworth 3 Hz ``filtfilt`` of ``|acc|``,
    adaptive threshold = centred 2 s moving mean (of the walk samples) + 0.2 m/s², strict local maxima,
    ``T_th`` = 0.35 s in a per-sample loop; length ``τ (A_max − A_min)^p`` with τ = 0.28, p = ½;
-6. **heading fusion** Eq. 33 per step in a Python loop exactly as `pdrjax.pdr.fusion.fuse_heading`
+6. **heading fusion** Eq. 33 per step in a Python loop exactly as `pdrjax.pdr.Eq33` (applied by `pdrjax.pdr.fuse_at_steps`)
    (α = 0.8, β = 0.2, λ = 0.35 rad), dead reckoning and the closed-loop error in % of the distance.
 
 ``run_numpy(recording_to_numpy(recording), scheme)`` returns ``closed_loop_percent``, ``positions_m``
@@ -45,11 +45,11 @@ __all__ = ["SCHEMES", "calibration_samples", "check", "recording_to_numpy", "run
 
 SCHEMES = ("uncalibrated", "initial", "online")
 
-# PdrParams defaults and the fixed settings of the pipeline's building blocks.
+# The PdrParams defaults (pdrjax.pdr.PdrParams()) and the fixed settings of the pipeline's building blocks.
 TAU, EXPONENT = 0.28, 0.5
 ALPHA, BETA, LAM = 0.8, 0.2, 0.35
 THRESHOLD_MPS2, WINDOW_S, MIN_INTERVAL_S, CUTOFF_HZ = 0.2, 2.0, 0.35, 3.0
-BIAS_PROCESS_STD_UT, BIAS_MEASUREMENT_STD_UT, BIAS_INITIAL_STD_UT = 0.01, 0.7, 5.0
+BIAS_PROCESS_STD_UT, BIAS_MEASUREMENT_STD_UT, BIAS_INITIAL_STD_UT = 0.04, 0.7, 5.0
 DECLINATION_RAD = 0.0
 MIN_THICKNESS = 0.05
 LM_TOL, LM_MAX_ITER = 1e-6, 100  # fit_ellipsoid's float64 tolerance on the normalised parameters
@@ -334,7 +334,7 @@ def step_lengths(index: np.ndarray, filtered: np.ndarray) -> np.ndarray:
 
 
 def fuse_heading(gyro_heading, mag_heading, initial_heading, initial_gyro, initial_mag) -> np.ndarray:
-    """Eq. 33 per step, exactly as `pdrjax.pdr.fusion.fuse_heading` (wrap-aware, magnitude gate)."""
+    """Eq. 33 per step, exactly as `pdrjax.pdr.Eq33` (applied by `pdrjax.pdr.fuse_at_steps`) (wrap-aware, magnitude gate)."""
     weight = BETA / (ALPHA + BETA)
     heading = initial_heading
     previous_gyro, previous_mag = initial_gyro, initial_mag

@@ -252,7 +252,7 @@ def monte_carlo(
 
     Returns:
         A DataFrame, one row per walk × scheme × point: ``walk``, ``seed``, ``scheme``, ``point``, every
-        parameter of the point (`parameter_columns`), the metrics of `pdrjax.pdr.Metrics` (step scores flattened), ``num_steps``,
+        parameter of the point (`parameter_columns`), the metrics of `pdrjax.evaluate.Metrics` (step scores flattened), ``num_steps``,
         ``fit_result`` / ``fit_ok``, the ``config`` entries and the provenance (versions, git commit).
     """
     scenario = Scenario() if scenario is None else scenario
