@@ -6,11 +6,12 @@ import jax.random as jr
 import numpy as np
 import pytest
 
-from pdrjax.pdr import PdrParams, run
+from pdrjax.pdr import PdrParams, Power, run
 from pdrjax.sim import Scenario, simulate
 from pdrjax.study import DEFAULT_BOUNDS, fit_pdr_params
 
 SHORT = Scenario(calibration_s=10.0, still_s=2.0, walk_s=30.0, max_steps=96)
+START = PdrParams(length=Power(tau=0.15))
 
 
 @pytest.fixture(scope="module")
@@ -21,7 +22,7 @@ def walks():
 def test_tau_fitted_to_walked_distances_recovers_them(walks):
     recordings, truths = walks
     fit = fit_pdr_params(
-        recordings, {"distance_m": truths.distance_m}, ["tau"], params=PdrParams(tau=0.15), scheme="gyro_only"
+        recordings, {"distance_m": truths.distance_m}, ["length.tau"], params=START, scheme="gyro_only"
     )
     assert fit.converged and fit.num_steps > 0 and not fit.at_bound
     assert fit.residual_rms < 0.1 * fit.initial_residual_rms
@@ -31,22 +32,22 @@ def test_tau_fitted_to_walked_distances_recovers_them(walks):
         walked = float(jnp.sum(run(one, fit.params, scheme="gyro_only").lengths_m))
         np.testing.assert_allclose(walked, float(truths.distance_m[i]), rtol=0.05)
     # A standard error, small against the value, from the Gauss–Newton curvature.
-    assert 0 < fit.std["tau"] < 0.05 * fit.values["tau"]
+    assert 0 < fit.std["length.tau"] < 0.05 * fit.values["length.tau"]
 
 
 def test_bad_requests_raise_clear_errors(walks):
     recordings, truths = walks
     targets = {"distance_m": truths.distance_m}
     with pytest.raises(ValueError, match="names must be among"):
-        fit_pdr_params(recordings, targets, ["taux"])
+        fit_pdr_params(recordings, targets, ["length.taux"])
     with pytest.raises(ValueError, match="inside the bounds"):
-        fit_pdr_params(recordings, targets, ["tau"], params=PdrParams(tau=5.0))
+        fit_pdr_params(recordings, targets, ["length.tau"], params=PdrParams(length=Power(tau=5.0)))
     with pytest.raises(ValueError, match="distance_m"):
-        fit_pdr_params(recordings, {}, ["tau"])
+        fit_pdr_params(recordings, {}, ["length.tau"])
     with pytest.raises(ValueError, match="end_m"):
-        fit_pdr_params(recordings, {**targets, "end_m": jnp.zeros((2, 2))}, ["tau"])
+        fit_pdr_params(recordings, {**targets, "end_m": jnp.zeros((2, 2))}, ["length.tau"])
     with pytest.raises(ValueError, match="batch"):
-        fit_pdr_params(jax.tree.map(lambda x: x[0], recordings), targets, ["tau"])
+        fit_pdr_params(jax.tree.map(lambda x: x[0], recordings), targets, ["length.tau"])
 
 
 def test_cross_validation_scores_held_out_recordings_for_both_methods():
@@ -57,10 +58,10 @@ def test_cross_validation_scores_held_out_recordings_for_both_methods():
     rows = cross_validate(
         recordings,
         {"distance_m": truths.distance_m},
-        ["tau"],
+        ["length.tau"],
         folds=2,
         key=jr.PRNGKey(0),
-        params=PdrParams(tau=0.15),
+        params=START,
         scheme="gyro_only",
     )
     assert [(r["fold"], r["method"]) for r in rows] == [
@@ -71,7 +72,7 @@ def test_cross_validation_scores_held_out_recordings_for_both_methods():
     ]
     for row in rows:
         assert np.isfinite(row["held_out_rms"]) and row["evaluations"] >= 1
-        assert DEFAULT_BOUNDS["tau"][0] < row["tau"] < DEFAULT_BOUNDS["tau"][1]
+        assert DEFAULT_BOUNDS["length.tau"][0] < row["length.tau"] < DEFAULT_BOUNDS["length.tau"][1]
     # Random search gets the gradient fit's budget, fold by fold.
     assert (
         rows[0]["evaluations"] == rows[1]["evaluations"] and rows[2]["evaluations"] == rows[3]["evaluations"]
@@ -79,4 +80,6 @@ def test_cross_validation_scores_held_out_recordings_for_both_methods():
     # The gradient fit brings the held-out distance error to a few percent (it starts at ~45 %).
     assert max(r["held_out_rms"] for r in rows if r["method"] == "gradient") < 0.1
     with pytest.raises(ValueError, match="folds"):
-        cross_validate(recordings, {"distance_m": truths.distance_m}, ["tau"], folds=5, key=jr.PRNGKey(0))
+        cross_validate(
+            recordings, {"distance_m": truths.distance_m}, ["length.tau"], folds=5, key=jr.PRNGKey(0)
+        )

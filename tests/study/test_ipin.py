@@ -1,8 +1,10 @@
 """The ipin_eval and fit tasks on the vendored IPIN logs (small sizes)."""
 
+import json
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pytest
 from _paths import DATA
 
@@ -58,19 +60,55 @@ def test_ipin_eval_on_the_vendored_logs_and_a_rerun_loads_it(tmp_path):
     assert ipin_eval_task(config, tmp_path, progress=False).skipped
 
 
-def test_fit_task_writes_the_cross_validation_and_fit_json(tmp_path):
+def test_fit_task_scores_each_fold_held_out_and_writes_fit_json(tmp_path, monkeypatch):
+    """The task's plumbing: folds by route, each fold's fitted values scored on its held-out route with
+    the exact pipeline, the fit on all logs saved. The fits themselves are faked here: the solver and the
+    cross-validation are tested on simulated walks in tests/study/test_fitting.py, and on these logs by
+    notebook 03."""
+    from types import SimpleNamespace
+
+    from pdrjax.study import ipin as ipin_module
+
+    seen = {}
+
+    def fake_cross_validate(batch, targets, names, *, folds, key, params, max_steps):
+        seen["folds"], seen["start_tau"] = folds, float(params.length.tau)
+        return [
+            {"fold": fold, "method": method, "train_rms": 0.1, "held_out_rms": 0.2, "length.tau": tau}
+            for fold in range(folds)
+            for method, tau in (("gradient", 0.44), ("random", 0.47))
+        ]
+
+    def fake_fit(batch, targets, names, *, params, max_steps):
+        values = {"length.tau": 0.45}
+        return SimpleNamespace(
+            values=values,
+            std={"length.tau": 0.01},
+            residual_rms=0.05,
+            initial_residual_rms=0.06,
+            num_steps=3,
+            converged=True,
+            at_bound=(),
+        )
+
+    monkeypatch.setattr(ipin_module, "cross_validate", fake_cross_validate)
+    monkeypatch.setattr(ipin_module, "fit_pdr_params", fake_fit)
     config = compose(
         [
             "experiment=fit",
             f"data.path={LOGS}",
             "data.fs=25.0",
             "study.fit_names=[length.tau]",
-            "study.fit_max_steps=2",
             "study.schemes=[gyro_only]",
             "study.precision=float64",
         ]
     )
     out = ipin_fit_task(config, tmp_path, progress=False)
-    assert set(out.table.method) == {"gradient", "random", "all logs"}
-    assert (tmp_path / "fit.json").exists() and (tmp_path / "held_out_landmarks.csv").exists()
-    assert 0.05 < out.table["length.tau"].iloc[-1] < 1.5
+    assert seen == {"folds": 2, "start_tau": pytest.approx(0.45)}  # two routes; the phone preset's τ
+    assert list(out.table.method) == ["gradient", "random", "gradient", "random", "all logs"]
+    assert list(out.table.held_out_route[:4]) == ["01", "01", "03", "03"]
+    held_out = pd.read_csv(tmp_path / "held_out_landmarks.csv")
+    assert set(held_out.fitting) == {"gradient", "random"} and len(held_out) == 4 * 2  # + phone_ahrs
+    assert np.isfinite(held_out.closed_loop_percent).all()
+    assert json.loads((tmp_path / "fit.json").read_text())["values"] == {"length.tau": 0.45}
+    assert "held-out routes, parameters from the gradient fit" in out.markdown
