@@ -70,8 +70,10 @@ def test_nees_is_consistent_over_a_monte_carlo():
 def test_converges_from_a_wrong_initial_bias(residual):
     true_bias = jnp.array([[6.0, -4.0, 3.0]])
     samples = tumbling_field(jr.PRNGKey(1), 3000) + true_bias + NOISE_UT * jr.normal(jr.PRNGKey(2), (3000, 3))
+    # A constant bias: the slow random walk this test was written for (0.01 µT per sample, stated here
+    # since the library's default is now the simulated environment's faster drift, 0.04).
     track = track_residual_bias(
-        samples, reference_field=FIELD_UT, residual=residual, measurement_std_uT=NOISE_UT
+        samples, reference_field=FIELD_UT, residual=residual, measurement_std_uT=NOISE_UT, process_std_uT=0.01
     )
     error = np.asarray(track.bias_uT[-1] - true_bias[0])
     std = np.asarray(track.bias_std_uT[-1])
