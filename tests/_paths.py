@@ -1,4 +1,4 @@
-"""Paths of the repository the tests read (vendored data, configs, notebooks); never ``../shared``."""
+"""Paths of the repository the tests read (vendored data, configs, notebooks), never anything outside it."""
 
 from pathlib import Path
 

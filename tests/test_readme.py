@@ -110,7 +110,7 @@ def test_every_python_block_runs_in_order_in_a_fresh_interpreter():
 
 def test_no_references_to_issues_or_to_shared_folders():
     text = readme()
-    assert "../shared" not in text
+    assert "/shared" not in text  # nothing outside the repository (the development data folder)
     assert not re.search(r"\bissues?\b", text, re.I), re.search(r".{0,60}\bissues?\b.{0,60}", text, re.I)[0]
 
 
