@@ -327,11 +327,12 @@ def run_schemes(
     }
 
 
-def _headings(prepared: _Prepared, declination_rad) -> tuple[Array, Array]:
-    """Per sample: the gyro attitude's heading and the tilt-compensated magnetic heading."""
-    roll, pitch, _ = geometry.quat_to_euler(prepared.attitude)
-    gyro_heading = geometry.heading_from_quat(prepared.attitude)
-    return gyro_heading, magnetic_heading(prepared.field, roll, pitch, declination_rad)
+def _headings(attitude: Array, field: Array, declination_rad) -> tuple[Array, Array]:
+    """The gyro attitude's heading and the tilt-compensated magnetic heading (the field levelled with the
+    attitude's roll and pitch), at each row of ``attitude`` / ``field``."""
+    roll, pitch, _ = geometry.quat_to_euler(attitude)
+    gyro_heading = geometry.heading_from_quat(attitude)
+    return gyro_heading, magnetic_heading(field, roll, pitch, declination_rad)
 
 
 def _run_prepared(recording: Recording, params: PdrParams, prepared: _Prepared, max_steps: int) -> PdrResult:
@@ -344,10 +345,9 @@ def _run_prepared(recording: Recording, params: PdrParams, prepared: _Prepared, 
             f"steps.min_interval_s={float(params.steps.min_interval_s)})"
         )
     lengths = params.length(steps)
-    at_steps = prepared.attitude[steps.index]
-    roll, pitch, _ = geometry.quat_to_euler(at_steps)
-    gyro_heading = geometry.heading_from_quat(at_steps)
-    mag_heading = magnetic_heading(prepared.field[steps.index], roll, pitch, params.alignment.declination_rad)
+    gyro_heading, mag_heading = _headings(
+        prepared.attitude[steps.index], prepared.field[steps.index], params.alignment.declination_rad
+    )
     heading, fused = fuse_at_steps(
         prepared.fusion,
         prepared.context,
@@ -406,7 +406,7 @@ def run_smooth(
     time = jnp.arange(recording.acc.shape[0], dtype=dtype) / fs
     filtered, level = detector.signal(recording.acc, prepared.walk, fs)
     candidate = detector.candidates(filtered, level, prepared.walk, fs)
-    gyro_heading, mag_heading = _headings(prepared, params.alignment.declination_rad)
+    gyro_heading, mag_heading = _headings(prepared.attitude, prepared.field, params.alignment.declination_rad)
 
     def step(state, inputs):
         (
