@@ -26,27 +26,16 @@ SMALL = {
 }
 
 
-@pytest.fixture(scope="session")
-def compilation_cache(tmp_path_factory) -> Path:
-    """A JAX compilation cache shared by the notebooks of one test session (cold in every session).
-
-    At these sizes XLA compilation is most of a notebook's time; notebooks that compile the same program
-    (the Monte Carlo's batch runner for the same session shape) then compile it once.
-    """
-    return tmp_path_factory.mktemp("jax-compilation-cache")
-
-
-def _kernel_env(out_dir: Path, cache_dir: Path) -> dict[str, str]:
+def _kernel_env(out_dir: Path) -> dict[str, str]:
+    # The run's compilation cache and XLA flags come from tests/conftest.py through the environment:
+    # notebooks that compile the same program (the Monte Carlo's batch runner for the same session
+    # shape) compile it once.
     env = dict(os.environ)
     env.update(SMALL)
     env.update(
         PDRJAX_NOTEBOOK_OUT=str(out_dir),  # figures go to the test's temporary folder, not outputs/
         MPLBACKEND="Agg",
         JAX_PLATFORMS="cpu",
-        JAX_COMPILATION_CACHE_DIR=str(cache_dir),
-        # Unoptimised machine code compiles 3-4x faster; with a few short walks per notebook compiling,
-        # not running, is what takes the time (measured: 87 s instead of 113 s for the three notebooks).
-        XLA_FLAGS=f"{os.environ.get('XLA_FLAGS', '')} --xla_backend_optimization_level=0".strip(),
         PYDEVD_DISABLE_FILE_VALIDATION="1",  # silences ipykernel's debugger warning about frozen modules
     )
     return env
@@ -59,7 +48,7 @@ def test_the_notebooks_are_found():
 
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
-def test_notebook_runs_top_to_bottom(path, tmp_path, compilation_cache):
+def test_notebook_runs_top_to_bottom(path, tmp_path):
     notebook = nbformat.read(path, as_version=4)
     client = NotebookClient(
         notebook,
@@ -67,9 +56,7 @@ def test_notebook_runs_top_to_bottom(path, tmp_path, compilation_cache):
         kernel_name="python3",
         resources={"metadata": {"path": str(NOTEBOOK_DIR)}},  # the kernel's working directory
     )
-    client.execute(
-        env=_kernel_env(tmp_path, compilation_cache)
-    )  # raises CellExecutionError with the failing cell's traceback
+    client.execute(env=_kernel_env(tmp_path))  # raises CellExecutionError with the failing cell's traceback
     last = [cell for cell in notebook.cells if cell.cell_type == "code"][-1]
     printed = "".join(output.get("text", "") for output in last.outputs if output.output_type == "stream")
     assert "checks passed" in printed, f"{path.name}: the last cell did not report its checks"

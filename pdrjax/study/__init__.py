@@ -15,6 +15,7 @@ from pdrjax.study.fitting import cross_validate as cross_validate
 from pdrjax.study.fitting import fit_pdr_params as fit_pdr_params
 from pdrjax.study.fitting import held_out_rms as held_out_rms
 from pdrjax.study.fitting import random_search as random_search
+from pdrjax.study.montecarlo import KeptWalk as KeptWalk
 from pdrjax.study.montecarlo import apply_point as apply_point
 from pdrjax.study.montecarlo import grid_points as grid_points
 from pdrjax.study.montecarlo import monte_carlo as monte_carlo
@@ -36,6 +37,7 @@ __all__ = [
     "PAPER_CLOSED_LOOP_PERCENT",
     "TASKS",
     "Config",
+    "KeptWalk",
     "ParameterFit",
     "TaskOutput",
     "apply_point",

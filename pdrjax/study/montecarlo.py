@@ -23,7 +23,6 @@ import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
-from types import SimpleNamespace
 
 import equinox as eqx
 import jax
@@ -42,6 +41,7 @@ from pdrjax.study.provenance import provenance
 
 __all__ = [
     "GRID_GROUPS",
+    "KeptWalk",
     "apply_point",
     "describe",
     "grid_points",
@@ -132,23 +132,11 @@ def _simulate_batch(scenario: Scenario, keys: jax.Array):
 @eqx.filter_jit
 def _run_batch(recordings, params: PdrParams, schemes: tuple[str, ...], max_steps: int):
     """Points × walks: vmap over the stacked `PdrParams` (outer) and the recordings (inner); all schemes
-    of a walk share its calibration fit (`pdrjax.pdr.run_schemes`)."""
+    of a walk share its calibration fit (`pdrjax.pdr.run_schemes`). ``{scheme: PdrResult}``, each leaf
+    ``(points, walks, ...)``."""
 
     def one(recording, p):
-        results = run_schemes(recording, p, schemes, max_steps=max_steps)
-        return {
-            scheme: {
-                "positions_m": result.positions_m,
-                "heading_rad": result.heading_rad,
-                "lengths_m": result.lengths_m,
-                "index": result.steps.index,
-                "times": result.steps.times,
-                "mask": result.steps.mask,
-                "closed_loop_percent": result.closed_loop_percent,
-                "fit_code": result.fit.result._value,
-            }
-            for scheme, result in results.items()
-        }
+        return run_schemes(recording, p, schemes, max_steps=max_steps)
 
     return jax.vmap(lambda p: jax.vmap(lambda r: one(r, p))(recordings))(params)
 
@@ -157,19 +145,12 @@ def _view(tree, *index):
     return jax.tree.map(lambda x: x[index], tree)
 
 
-def _score(out: dict, recording, truth) -> dict[str, float]:
-    result = SimpleNamespace(
-        positions_m=out["positions_m"],
-        heading_rad=out["heading_rad"],
-        lengths_m=out["lengths_m"],
-        closed_loop_percent=out["closed_loop_percent"],
-        steps=SimpleNamespace(index=out["index"], times=out["times"], mask=out["mask"]),
-    )
+def _score(result, recording, truth) -> dict[str, float]:
     metrics = score_walk(result, recording, truth)
-    code = int(out["fit_code"])
+    code = int(result.fit.result._value)
     row = {k: v for k, v in vars(metrics).items() if k != "steps"}
     row.update(
-        num_steps=int(np.sum(out["mask"])),
+        num_steps=int(np.sum(result.steps.mask)),
         step_precision=metrics.steps.precision,
         step_recall=metrics.steps.recall,
         step_f1=metrics.steps.f1,
@@ -177,6 +158,23 @@ def _score(out: dict, recording, truth) -> dict[str, float]:
         fit_ok=code == 0,
     )
     return row
+
+
+class KeptWalk(eqx.Module):
+    """One walk of a Monte Carlo handed back whole (``monte_carlo(..., keep_walks=...)``), so a figure
+    of it does not simulate and run it again.
+
+    Attributes:
+        walk, point: its walk index and parameter-point index (rows ``walk``/``point`` of the table).
+        recording, truth: the simulated `Recording` and `Truth` (host arrays).
+        results: ``{scheme: PdrResult}`` as scored in the table.
+    """
+
+    walk: int = eqx.field(static=True)
+    point: int = eqx.field(static=True)
+    recording: object
+    truth: object
+    results: dict
 
 
 def _tree_digest(tree) -> str:
@@ -236,7 +234,8 @@ def monte_carlo(
     out_dir: str | Path | None = None,
     config: Mapping | None = None,
     progress: bool | Callable[[str], None] = True,
-) -> pd.DataFrame:
+    keep_walks: Sequence[int] = (),
+) -> pd.DataFrame | tuple[pd.DataFrame, list[KeptWalk]]:
     """Run the Monte Carlo study (see the module docstring) and return its table.
 
     Args:
@@ -249,9 +248,12 @@ def monte_carlo(
         out_dir: where finished chunks are kept (resume); None keeps everything in memory.
         config: a flat mapping of settings recorded in every row (e.g. `flatten_settings` of the config).
         progress: print progress to stderr (True), not at all (False), or call this function.
+        keep_walks: walk indices to hand back whole (recording, truth, results) for figures. A kept walk
+            of a chunk already on disk is simulated and run again with its chunk (the table is not).
 
     Returns:
-        A DataFrame, one row per walk × scheme × point: ``walk``, ``seed``, ``scheme``, ``point``, every
+        ``table``, or ``(table, kept)`` when ``keep_walks`` is given: ``kept`` holds one `KeptWalk` per
+        kept walk and parameter point, ordered by point, then walk. ``table`` is a DataFrame, one row per walk × scheme × point: ``walk``, ``seed``, ``scheme``, ``point``, every
         parameter of the point (`parameter_columns`), the metrics of `pdrjax.evaluate.Metrics` (step scores flattened), ``num_steps``,
         ``fit_result`` / ``fit_ok``, the ``config`` entries and the provenance (versions, git commit).
     """
@@ -265,6 +267,15 @@ def monte_carlo(
         raise ValueError(f"monte_carlo: num_walks must be a positive integer, got {num_walks!r}")
     if not isinstance(chunk_size, int) or chunk_size < 1:
         raise ValueError(f"monte_carlo: chunk_size must be a positive integer, got {chunk_size!r}")
+    keep_walks = list(keep_walks)
+    if not all(isinstance(w, int | np.integer) and not isinstance(w, bool) for w in keep_walks) or not all(
+        0 <= w < num_walks for w in keep_walks
+    ):
+        raise ValueError(
+            f"monte_carlo: keep_walks must be walk indices in 0 … {num_walks - 1} (num_walks={num_walks}),"
+            f" got {keep_walks}"
+        )
+    keep = sorted({int(w) for w in keep_walks})
     points = grid_points(grid)
     # Applying every point first also validates the grid before any work.
     applied = [apply_point(scenario, params, point) for point in points]
@@ -286,21 +297,36 @@ def monte_carlo(
     columns = [parameter_columns(*pair) for pair in applied]
 
     frames = []
+    kept: dict[tuple[int, int], KeptWalk] = {}
     started = time.perf_counter()
     done = 0
     for start in range(0, num_walks, chunk_size):
         stop = min(start + chunk_size, num_walks)
         path = None if chunk_dir is None else chunk_dir / f"walks-{start:07d}-{stop:07d}.csv"
-        if path is not None and path.exists():
+        cached = path is not None and path.exists()
+        wanted = [w for w in keep if start <= w < stop]
+        if cached:
             frames.append(pd.read_csv(path))
             done += stop - start
-            continue
+            if not wanted:
+                continue
         keys = walk_keys(seed, start, stop)
         rows = []
         for point_scenario, stacked, indices in groups:
             recordings, truths = _simulate_batch(point_scenario, keys)
             host_recordings, host_truths = jax.device_get((recordings, truths))
             all_outputs = jax.device_get(_run_batch(recordings, stacked, tuple(schemes), scenario.max_steps))
+            for j, point_index in enumerate(indices):
+                for w in wanted:
+                    kept[point_index, w] = KeptWalk(
+                        walk=w,
+                        point=point_index,
+                        recording=_view(host_recordings, w - start),
+                        truth=_view(host_truths, w - start),
+                        results={s: _view(all_outputs[s], j, w - start) for s in schemes},
+                    )
+            if cached:
+                continue
             for scheme in schemes:
                 outputs = all_outputs[scheme]
                 for j, point_index in enumerate(indices):
@@ -316,6 +342,8 @@ def monte_carlo(
                             _score(_view(outputs, j, w), _view(host_recordings, w), _view(host_truths, w))
                         )
                         rows.append(row)
+        if cached:
+            continue
         frame = pd.DataFrame(rows)
         for name, value in {**config, **info}.items():
             frame[name] = value
@@ -327,4 +355,7 @@ def monte_carlo(
             elapsed = time.perf_counter() - started
             report(f"monte_carlo: {done}/{num_walks} walks, {elapsed:.0f} s")
     table = pd.concat(frames, ignore_index=True)
-    return table.sort_values(["point", "scheme", "walk"], kind="stable").reset_index(drop=True)
+    table = table.sort_values(["point", "scheme", "walk"], kind="stable").reset_index(drop=True)
+    if not keep_walks:
+        return table
+    return table, [kept[key] for key in sorted(kept)]

@@ -24,19 +24,10 @@ import jax
 import jax.numpy as jnp
 import pandas as pd
 
-from pdrjax.pdr import run
-from pdrjax.sim import simulate
 from pdrjax.study import figures
 from pdrjax.study.config import Config, build, flatten_settings
 from pdrjax.study.files import atomic_write
-from pdrjax.study.montecarlo import (
-    apply_point,
-    describe,
-    grid_points,
-    monte_carlo,
-    prepare_out_dir,
-    walk_keys,
-)
+from pdrjax.study.montecarlo import KeptWalk, describe, monte_carlo, prepare_out_dir
 from pdrjax.study.provenance import provenance
 from pdrjax.study.summary import PAPER_CLOSED_LOOP_PERCENT, summarize, table_markdown
 
@@ -174,10 +165,15 @@ def monte_carlo_task(config: Config, out_dir: Path, *, progress: bool = True) ->
     study = config.study
     settings = flatten_settings(config)
     description = describe(scenario, params, study.schemes, study.grid, study.num_walks, study.seed, settings)
+    wanted = _figure_names(config) if study.figures else []
+    drawn = all((out_dir / name).exists() for name in wanted)
     table = finished(out_dir, description)
     skipped = table is not None
-    if not skipped:
-        table = monte_carlo(
+    kept = []
+    if not skipped or not drawn:
+        # The figure walk comes back whole from the Monte Carlo itself; with the results already on
+        # disk only its chunk runs again.
+        table, kept = monte_carlo(
             scenario,
             params,
             schemes=study.schemes,
@@ -188,34 +184,34 @@ def monte_carlo_task(config: Config, out_dir: Path, *, progress: bool = True) ->
             out_dir=out_dir,
             config=settings,
             progress=progress,
+            keep_walks=[study.figure_walk],
         )
     summary = summarize(table)
     output = _output(config, out_dir, table, summary, table_markdown(summary), skipped)
-    if study.figures:
-        output.files += _figures(config, scenario, params, table, summary, out_dir)
+    if drawn:
+        output.files += [out_dir / name for name in wanted]
+    else:
+        output.files += _figures(config, kept[0], table, summary, out_dir, wanted)
     return output
 
 
-def _figures(config: Config, scenario, params, table, summary, out_dir: Path) -> list[Path]:
-    """The task's figures; those already on disk from an earlier run of the same results are kept."""
-    study = config.study
-    wanted = ["calibration.png", "trajectories.png", "errors.png"]
-    sweeps = [p for p in study.grid or {} if len(study.grid[p]) > 1]
-    wanted += [f"sweep_{p}.png" for p in sweeps]
-    if all((out_dir / name).exists() for name in wanted):
-        return [out_dir / name for name in wanted]
-    point_scenario, point_params = apply_point(scenario, params, grid_points(study.grid)[0])
-    key = walk_keys(study.seed, study.figure_walk, study.figure_walk + 1)[0]
-    recording, truth = simulate(point_scenario, key=key)
-    results = {s: run(recording, point_params, scheme=s, max_steps=scenario.max_steps) for s in study.schemes}
-    any_result = next(iter(results.values()))
+def _figure_names(config: Config) -> list[str]:
+    grid = config.study.grid or {}
+    sweeps = [p for p in grid if len(grid[p]) > 1]
+    return ["calibration.png", "trajectories.png", "errors.png", *(f"sweep_{p}.png" for p in sweeps)]
+
+
+def _figures(config: Config, walk: KeptWalk, table, summary, out_dir: Path, names: list[str]) -> list[Path]:
+    """The task's figures, of walk ``study.figure_walk`` at the first parameter point."""
+    grid = config.study.grid or {}
+    any_result = next(iter(walk.results.values()))
     drawn = [
-        figures.calibration_figure(recording, any_result.fit),
-        figures.trajectories_figure(results, truth),
+        figures.calibration_figure(walk.recording, any_result.fit),
+        figures.trajectories_figure(walk.results, walk.truth),
         figures.error_distribution_figure(table, paper=PAPER_CLOSED_LOOP_PERCENT),
-        *(figures.sweep_figure(summary, p) for p in sweeps),
+        *(figures.sweep_figure(summary, p) for p in grid if len(grid[p]) > 1),
     ]
-    return [figures.save_figure(fig, out_dir / name) for fig, name in zip(drawn, wanted, strict=True)]
+    return [figures.save_figure(fig, out_dir / name) for fig, name in zip(drawn, names, strict=True)]
 
 
 def real_data_output(

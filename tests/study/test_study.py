@@ -103,6 +103,19 @@ def test_an_interrupted_run_resumes_without_repeating_work(tmp_path, monkeypatch
     resumed = monte_carlo(TINY, progress=False, **kwargs)
     assert calls == [1, 1]  # only the second walk was simulated again
     pd.testing.assert_frame_equal(resumed[METRICS], small_table[METRICS], check_exact=False, rtol=1e-12)
+    # Walks handed back whole: with every chunk on disk only the kept walk's chunk runs again, and it
+    # is the walk the table scored, at each parameter point.
+    table, kept = monte_carlo(TINY, progress=False, keep_walks=[1], **kwargs)
+    assert calls == [1, 1, 1]
+    pd.testing.assert_frame_equal(table[METRICS], resumed[METRICS])
+    assert [(k.point, k.walk) for k in kept] == [(0, 1), (1, 1)]
+    for k in kept:
+        assert set(k.results) == {"uncalibrated", "initial", "online"}
+        assert k.recording.mag.shape[0] == k.truth.position_m.shape[0]
+        for scheme, result in k.results.items():
+            row = table[(table.walk == 1) & (table.point == k.point) & (table.scheme == scheme)]
+            np.testing.assert_allclose(float(result.closed_loop_percent), row["closed_loop_percent"].item())
+            assert int(np.sum(result.steps.mask)) == row["num_steps"].item()
     # A directory that holds another configuration's results is refused.
     with pytest.raises(ValueError, match="another configuration"):
         monte_carlo(TINY, progress=False, **{**kwargs, "seed": 4})
@@ -115,6 +128,9 @@ def test_bad_arguments_raise_clear_errors():
         monte_carlo(TINY, num_walks=0, progress=False)
     with pytest.raises(ValueError, match="chunk_size"):
         monte_carlo(TINY, num_walks=1, chunk_size=0, progress=False)
+    for bad in ([2], [-1], [0.5], ["0"]):
+        with pytest.raises(ValueError, match="keep_walks must be walk indices"):
+            monte_carlo(TINY, num_walks=2, keep_walks=bad, progress=False)
     with pytest.raises(ValueError, match=r"grid: pdr\.fusion\.gamma"):
         monte_carlo(TINY, num_walks=1, grid={"pdr.fusion.gamma": [1.0]}, progress=False)
 
