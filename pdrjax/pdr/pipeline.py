@@ -154,27 +154,6 @@ class SmoothPdrResult(eqx.Module):
     fit: EllipsoidFit
 
 
-def _check_call(recording: Recording, params: PdrParams, scheme: str) -> None:
-    """Clear errors for arguments the pipeline cannot use, before anything is compiled (the recording's
-    checks on concrete input only)."""
-    if scheme not in SCHEMES:
-        raise ValueError(f"run: scheme must be one of {SCHEMES}, got {scheme!r}")
-    if not isinstance(params, PdrParams):
-        raise TypeError(f"run: params must be a PdrParams, got {type(params).__name__}")
-    if not is_traced(recording.acc, recording.still, recording.walk, recording.calibration):
-        _check_recording(recording, scheme)
-
-
-def _check_steps(steps: Steps, params: PdrParams) -> None:
-    """A concrete result without a single step is an error, not a zero-length walk."""
-    if not is_traced(steps.num_steps) and int(steps.num_steps) == 0:
-        raise ValueError(
-            "run: no steps were detected during the walk; check recording.walk and the step thresholds "
-            f"(steps.threshold_mps2={float(params.steps.threshold_mps2)}, "
-            f"steps.min_interval_s={float(params.steps.min_interval_s)})"
-        )
-
-
 def _check_recording(recording: Recording, scheme: str) -> None:
     """Clear errors for recordings the pipeline cannot use (concrete input only)."""
     # NumPy throughout: jnp operations would be staged when run is traced over other arguments.
@@ -251,6 +230,12 @@ def _prepare(
     fit: EllipsoidFit | None = None,
 ) -> _Prepared:
     """Steps 1–4 of the module docstring: calibration per scheme, alignment, gyro attitude."""
+    if scheme not in SCHEMES:
+        raise ValueError(f"run: scheme must be one of {SCHEMES}, got {scheme!r}")
+    if not isinstance(params, PdrParams):
+        raise TypeError(f"run: params must be a PdrParams, got {type(params).__name__}")
+    if not is_traced(recording.acc, recording.still, recording.walk, recording.calibration):
+        _check_recording(recording, scheme)
     still, walk = recording.still & recording.valid, recording.walk & recording.valid
     first_walk = jnp.argmax(walk)
 
@@ -316,21 +301,6 @@ def run(
             which no step is detected. Under jit/vmap these show as ``fit.ok`` False or zero steps.
     """
     params = PdrParams() if params is None else params
-    _check_call(recording, params, scheme)
-    fit = _fit_calibration_jit(recording, max_calibration_samples) if fit is None else fit
-    result = _run_jit(recording, params, scheme, max_steps, max_calibration_samples, fit)
-    _check_steps(result.steps, params)
-    return result
-
-
-# Two compiled programs (parameter values are traced): the calibration fit, shared by every scheme of a
-# recording shape, and the rest of one scheme. Run eagerly, the glue between the compiled stages would
-# compile hundreds of small programs.
-_fit_calibration_jit = eqx.filter_jit(fit_calibration)
-
-
-@eqx.filter_jit
-def _run_jit(recording, params, scheme, max_steps, max_calibration_samples, fit) -> PdrResult:
     prepared = _prepare(recording, params, scheme, max_calibration_samples, fit)
     return _run_prepared(recording, params, prepared, max_steps)
 
@@ -345,20 +315,9 @@ def run_schemes(
 ) -> dict[str, PdrResult]:
     """`run` for several schemes of one recording, sharing the calibration fit: ``{scheme: PdrResult}``."""
     params = PdrParams() if params is None else params
-    schemes = tuple(schemes)
     unknown = [s for s in schemes if s not in SCHEMES]
     if unknown:
         raise ValueError(f"run_schemes: schemes must be among {SCHEMES}, got {unknown}")
-    for scheme in schemes:
-        _check_call(recording, params, scheme)
-    results = _run_schemes_jit(recording, params, schemes, max_steps, max_calibration_samples)
-    for result in results.values():
-        _check_steps(result.steps, params)
-    return results
-
-
-@eqx.filter_jit
-def _run_schemes_jit(recording, params, schemes, max_steps, max_calibration_samples) -> dict[str, PdrResult]:
     fit = fit_calibration(recording, max_calibration_samples)
     return {
         scheme: _run_prepared(
@@ -379,6 +338,12 @@ def _headings(attitude: Array, field: Array, declination_rad) -> tuple[Array, Ar
 def _run_prepared(recording: Recording, params: PdrParams, prepared: _Prepared, max_steps: int) -> PdrResult:
     dtype = recording.acc.dtype
     steps = params.steps.detect(recording.acc, fs=recording.fs, mask=prepared.walk, max_steps=max_steps)
+    if not is_traced(steps.num_steps) and int(steps.num_steps) == 0:
+        raise ValueError(
+            "run: no steps were detected during the walk; check recording.walk and the step thresholds "
+            f"(steps.threshold_mps2={float(params.steps.threshold_mps2)}, "
+            f"steps.min_interval_s={float(params.steps.min_interval_s)})"
+        )
     lengths = params.length(steps)
     gyro_heading, mag_heading = _headings(
         prepared.attitude[steps.index], prepared.field[steps.index], params.alignment.declination_rad
@@ -425,7 +390,7 @@ def run_smooth(
     With the `Robust` fusion the heading is the disturbance-aware filter's at every sample (see `Robust`).
     """
     params = PdrParams() if params is None else params
-    detector = params.steps
+    detector, model = params.steps, params.length
     if not is_traced(recording.fs, detector.min_interval_s):
         needed = float(detector.min_interval_s) * float(recording.fs)
         if needed >= interval_window:
@@ -433,16 +398,6 @@ def run_smooth(
                 f"run_smooth: steps.min_interval_s · fs = {needed:.0f} samples does not fit interval_window="
                 f"{interval_window}; pass interval_window={int(needed) + 2} or more"
             )
-    _check_call(recording, params, scheme)
-    fit = _fit_calibration_jit(recording, max_calibration_samples) if fit is None else fit
-    return _run_smooth_jit(recording, params, scheme, interval_window, max_calibration_samples, fit)
-
-
-@eqx.filter_jit
-def _run_smooth_jit(
-    recording, params, scheme, interval_window, max_calibration_samples, fit
-) -> SmoothPdrResult:
-    detector, model = params.steps, params.length
     prepared = _prepare(recording, params, scheme, max_calibration_samples, fit)
     fusion, context = prepared.fusion, prepared.context
     lags = jnp.arange(1, interval_window + 1)
