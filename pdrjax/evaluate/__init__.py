@@ -12,6 +12,8 @@ What is scored against what:
 - `pdrjax.evaluate.mocap`: an attitude estimate's heading against a motion capture (`align_mocap` puts
   the capture on the phone's clock and axes, `score_heading` scores the phone's +y axis);
 - `pdrjax.evaluate.tyrex`: the Tyrex adapter of the above (`align_tyrex`, `evaluate_walk`);
+- `pdrjax.evaluate.diagnosis`: one recording's headings, their departure from a reference, yaw rates,
+  landmark segments, field strength and streams (`diagnose`, `diagnosis_figure`);
 - `pdrjax.evaluate.estimators`: the orientation estimators scored beside pdrjax, behind the `Estimator`
   protocol (the phone's own orientation, x-io's Fusion AHRS, gyroscope-only integration, pdrjax's robust
   heading), and `drive_with_heading`, which walks a result's steps with another estimator's heading.
@@ -32,6 +34,9 @@ none of those imports it. x-io's Fusion needs the optional ``imufusion`` (``pip 
 imported only when a Fusion estimate is computed.
 """
 
+from pdrjax.evaluate.diagnosis import Diagnosis as Diagnosis
+from pdrjax.evaluate.diagnosis import diagnose as diagnose
+from pdrjax.evaluate.diagnosis import diagnosis_figure as diagnosis_figure
 from pdrjax.evaluate.estimators import PDRJAX_ESTIMATORS as PDRJAX_ESTIMATORS
 from pdrjax.evaluate.estimators import REFERENCE_ESTIMATORS as REFERENCE_ESTIMATORS
 from pdrjax.evaluate.estimators import REJECTION_SETTINGS as REJECTION_SETTINGS
@@ -78,6 +83,7 @@ __all__ = [
     "PDRJAX_ESTIMATORS",
     "REFERENCE_ESTIMATORS",
     "REJECTION_SETTINGS",
+    "Diagnosis",
     "Estimate",
     "Estimator",
     "FusionAhrs",
@@ -95,6 +101,8 @@ __all__ = [
     "align_mocap",
     "align_tyrex",
     "best_rotation",
+    "diagnose",
+    "diagnosis_figure",
     "drive_with_heading",
     "estimate_time_alignment",
     "evaluate_walk",

@@ -15,6 +15,7 @@ from pdrjax.io.ipin import load_ipin as load_ipin
 from pdrjax.io.ipol import IpolReference as IpolReference
 from pdrjax.io.ipol import load_ipol as load_ipol
 from pdrjax.io.streams import Phases as Phases
+from pdrjax.io.streams import StreamInfo as StreamInfo
 from pdrjax.io.streams import build_recording as build_recording
 from pdrjax.io.streams import detect_phases as detect_phases
 from pdrjax.io.tyrex import TyrexAttitude as TyrexAttitude
@@ -34,6 +35,7 @@ __all__ = [
     "IpinReference",
     "IpolReference",
     "Phases",
+    "StreamInfo",
     "TyrexAttitude",
     "TyrexMocap",
     "TyrexReference",

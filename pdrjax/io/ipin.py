@@ -29,7 +29,7 @@ by tens of µT (two of the eight IPIN 2023 development logs start that way).
 from __future__ import annotations
 
 import gzip
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import equinox as eqx
@@ -37,7 +37,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from pdrjax.geometry import wrap_angle
-from pdrjax.io.streams import Span, build_recording
+from pdrjax.io.streams import Span, StreamInfo, build_recording, stream_info
 from pdrjax.types import Recording
 
 __all__ = ["IpinReference", "load_ipin"]
@@ -64,6 +64,8 @@ class IpinReference:
         mag_accuracy: ``(T,)`` Android's magnetometer accuracy flag on the recording's clock (0
             unreliable … 3 high; the value of the latest reading at or before each sample).
         phone: the phone model from the header, if stated.
+        streams: ``{name: StreamInfo}`` of ``acc``, ``gyr``, ``mag`` (sensor clock against the logging
+            clock) and ``ahrs``, as in the file, before any resampling.
     """
 
     landmark_t_s: np.ndarray
@@ -77,6 +79,7 @@ class IpinReference:
     ahrs_roll_rad: np.ndarray
     mag_accuracy: np.ndarray
     phone: str
+    streams: dict[str, StreamInfo] = field(default_factory=dict)
 
     @property
     def path_length_m(self) -> float:
@@ -178,11 +181,11 @@ def load_ipin(
             f"{source}: no {', '.join(missing)} lines; an IPIN logfile needs ACCE, GYRO and MAGN records "
             "(is this an IPIN logfile?)"
         )
-    streams, times = {}, {}
+    streams, times, info = {}, {}, {}
     for key, name in _SENSORS.items():
         raw = np.asarray(records[key])
-        offset = np.median(raw[:, 0] - raw[:, 1])  # AppTs − SensorTs
-        times[name] = raw[:, 1] + offset
+        info[name] = stream_info(name, raw[:, 1], logged_t=raw[:, 0])
+        times[name] = raw[:, 1] + info[name].clock_offset_s  # SensorTs on the AppTs clock
         streams[name] = (times[name], raw[:, 2:5])
 
     posi = np.asarray(records["POSI"]).reshape(-1, 6)
@@ -214,6 +217,8 @@ def load_ipin(
             recording.calibration & jnp.asarray(mag_accuracy >= calibration_min_accuracy),
         )
     ahrs = np.asarray(records["AHRS"]).reshape(-1, 5)
+    if ahrs.shape[0] >= 2:
+        info["ahrs"] = stream_info("ahrs", ahrs[:, 0])
     latlon = posi[:, 2:4]
     reference = IpinReference(
         landmark_t_s=posi[:, 0],
@@ -227,5 +232,6 @@ def load_ipin(
         ahrs_roll_rad=np.radians(ahrs[:, 3]),
         mag_accuracy=mag_accuracy,
         phone=phone,
+        streams=info,
     )
     return recording, reference

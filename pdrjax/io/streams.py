@@ -28,11 +28,13 @@ __all__ = [
     "UNITS",
     "Phases",
     "Span",
+    "StreamInfo",
     "build_recording",
     "check_stream",
     "detect_phases",
     "resample",
     "runs",
+    "stream_info",
     "to_si",
 ]
 
@@ -56,6 +58,45 @@ def to_si(values, quantity: str, unit: str, source: str = "") -> np.ndarray:
     if unit not in table:
         raise ValueError(f"{source}: unknown {quantity} unit {unit!r}; expected one of {sorted(table)}")
     return np.asarray(values, float) * table[unit]
+
+
+@dataclass(frozen=True)
+class StreamInfo:
+    """How one stream of a file was sampled (`stream_info`): what to check first when an estimate that
+    integrates it departs from a reference.
+
+    Attributes:
+        name: the stream (``acc``, ``gyr``, ``mag``, ``ahrs``).
+        samples: its number of readings.
+        rate_hz: its native rate, the reciprocal of the median interval.
+        max_gap_s: its longest interval between readings.
+        clock_offset_s: median of (logging clock − sensor clock), 0 where the file has one clock.
+        clock_jitter_s: spread (standard deviation) of that difference: how far the logging clock's
+            timestamps wander around the sensor's.
+    """
+
+    name: str
+    samples: int
+    rate_hz: float
+    max_gap_s: float
+    clock_offset_s: float = 0.0
+    clock_jitter_s: float = 0.0
+
+
+def stream_info(name: str, t: np.ndarray, logged_t: np.ndarray | None = None) -> StreamInfo:
+    """`StreamInfo` of a stream with sensor timestamps ``t`` (s) and, where the file has them, the
+    logging clock's timestamps ``logged_t`` of the same readings."""
+    t = np.asarray(t, float)
+    dt = np.diff(t)
+    offset = np.zeros(1) if logged_t is None else np.asarray(logged_t, float) - t
+    return StreamInfo(
+        name=name,
+        samples=int(t.shape[0]),
+        rate_hz=float(1.0 / np.median(dt)) if dt.size else float("nan"),
+        max_gap_s=float(dt.max()) if dt.size else float("nan"),
+        clock_offset_s=float(np.median(offset)),
+        clock_jitter_s=float(np.std(offset)),
+    )
 
 
 def check_stream(
