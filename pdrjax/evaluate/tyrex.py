@@ -121,13 +121,30 @@ def find_calibrations(directories: list[Path]) -> list[Path]:
     )
 
 
-def pick_calibration(start_unix_s: float, calib_dirs: list[Path]) -> tuple[Path, str]:
-    """The calibration folder of the same local day (UTC+2), the closest in time; else the closest."""
+def pick_calibration(
+    start_unix_s: float, calib_dirs: list[Path], *, allow_other_day: bool = False
+) -> tuple[Path, str]:
+    """The calibration folder recorded the same local day (UTC+2) as a walk starting at
+    ``start_unix_s``, the closest in time if several: ``(folder, note)``.
+
+    The hard-iron offset of the benchmark's phone moves by ~20 µT between days, so a walk without a
+    same-day calibration is an error unless ``allow_other_day``: then the closest folder in time is
+    taken and ``note`` says so (it is empty for a same-day pairing).
+    """
     if not calib_dirs:
         raise ValueError("pick_calibration: no calib_mag_* folder given")
     starts = {d: tyrex_start_time(d) for d in calib_dirs}
     day = datetime.datetime.fromtimestamp(start_unix_s, LOCAL_TZ).date()
     same_day = [d for d in calib_dirs if datetime.datetime.fromtimestamp(starts[d], LOCAL_TZ).date() == day]
+    if not same_day and not allow_other_day:
+        days = sorted(
+            {datetime.datetime.fromtimestamp(t, LOCAL_TZ).date().isoformat() for t in starts.values()}
+        )
+        raise ValueError(
+            f"pick_calibration: no calib_mag_* folder was recorded on {day.isoformat()} (the walk's day; the "
+            f"folders given are from {', '.join(days)}). Add that day's calibration folder (the task reads "
+            "data.path and data.calibration_path), or pass allow_other_day=True to take the closest in time"
+        )
     pool = same_day or list(calib_dirs)
     best = min(pool, key=lambda d: abs(starts[d] - start_unix_s))
     return best, "" if same_day else "no same-day calibration: closest in time"
@@ -149,6 +166,7 @@ def evaluate_walk(
     estimators: Sequence[Estimator] = REFERENCE_ESTIMATORS,
     warmup_s: float = 5.0,
     sync: str = "file",
+    allow_other_day: bool = False,
 ) -> WalkEvaluation:
     """Score every estimator on one walk against its capture.
 
@@ -158,6 +176,7 @@ def evaluate_walk(
         estimators: `Estimator` objects with distinct names, each returning an `Estimate` with a ``quat``
             (body to any z-up world); more than the references: ``[*REFERENCE_ESTIMATORS, mine]``.
         warmup_s, sync: see `pdrjax.evaluate.align_mocap`.
+        allow_other_day: see `pick_calibration` (default: a walk without a same-day calibration raises).
 
     Returns:
         A `WalkEvaluation` (tidy rows, side checks, scores).
@@ -167,7 +186,9 @@ def evaluate_walk(
         raise ValueError(f"evaluate_walk: estimator names must be distinct, got {names}")
     recording, reference = load_tyrex(walk_dir, mocap=True, calibration=[], still=[], walk=[])
     alignment = align_tyrex(recording, reference, warmup_s=warmup_s, sync=sync)
-    calib_dir, note = pick_calibration(reference.start_time_unix_s, list(calib_dirs))
+    calib_dir, note = pick_calibration(
+        reference.start_time_unix_s, list(calib_dirs), allow_other_day=allow_other_day
+    )
     calib_mag, ellipsoid, sphere = calibrate(Path(calib_dir))
     context = WalkContext(calib_dir.name, calib_mag, ellipsoid, sphere, alignment)
     rows, scores = [], {}

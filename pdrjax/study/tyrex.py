@@ -4,8 +4,8 @@ texting walks (`pdrjax.evaluate.evaluate_walk`).
 ``data.path`` holds the benchmark's ``android/<walk>/`` folders and ``qualisys/<walk>.mat``; every texting
 walk with a capture is scored. Each walk is paired with the ``calib_mag_*`` folder (under ``data.path``,
 its ``android/`` and the optional ``data.calibration_path``) recorded the same local day (UTC+2,
-``record.properties`` StartTime), the closest in time if several (`pdrjax.evaluate.pick_calibration`);
-pdrjax's ellipsoid and sphere are fitted on that folder's raw magnetometer. ``study.sync`` (``file`` or
+``record.properties`` StartTime), the closest in time if several (`pdrjax.evaluate.pick_calibration`); a
+walk without a same-day folder is an error, and the folder each walk used is printed; pdrjax's ellipsoid and sphere are fitted on that folder's raw magnetometer. ``study.sync`` (``file`` or
 ``gyro``) picks the capture time alignment scored, ``study.warmup_s`` the seconds not scored after the
 first sample.
 
@@ -80,9 +80,11 @@ def evaluate_tyrex(
     estimators = [*REFERENCE_ESTIMATORS, *PDRJAX_ESTIMATORS]
     evaluations = []
     for walk in walks:
-        evaluations.append(evaluate_walk(walk, calibs, estimators, warmup_s=warmup_s, sync=sync))
+        evaluation = evaluate_walk(walk, calibs, estimators, warmup_s=warmup_s, sync=sync)
+        evaluations.append(evaluation)
         if progress:
-            print(f"  {walk.name}: done", file=sys.stderr)
+            checks = evaluation.checks
+            print(f"  {walk.name} ({checks['date']}): calibration {checks['calib']}", file=sys.stderr)
     rows = pd.DataFrame([row for e in evaluations for row in e.rows])
     pooled = pd.DataFrame(pooled_table(evaluations))
     checks = pd.DataFrame([e.checks for e in evaluations])

@@ -163,7 +163,14 @@ def test_calibration_pairing_is_same_local_day(tyrex):
     # The two development walks' StartTime: Thibaud (2016-05-31) -> d1, Guillaume (2016-06-03) -> d3.
     assert ty.pick_calibration(1464686052, calibs) == (calibs[0], "")
     assert ty.pick_calibration(1464964630, calibs) == (calibs[1], "")
-    assert ty.pick_calibration(1464000000, calibs)[1].startswith("no same-day")
+    # A walk of a day without a calibration folder (2016-05-23) is an error, naming the days there are,
+    # unless the closest folder in time is explicitly allowed.
+    with pytest.raises(
+        ValueError, match=r"no calib_mag_\* folder was recorded on 2016-05-23.*allow_other_day"
+    ):
+        ty.pick_calibration(1464000000, calibs)
+    folder, note = ty.pick_calibration(1464000000, calibs, allow_other_day=True)
+    assert folder == calibs[0] and note.startswith("no same-day")
 
 
 def test_fusion_runs_on_the_excerpt(tyrex):
