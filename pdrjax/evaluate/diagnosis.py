@@ -31,10 +31,10 @@ import equinox as eqx
 import numpy as np
 import pandas as pd
 
-from pdrjax.geometry import heading_from_quat
+from pdrjax.evaluate.estimators import Estimate
+from pdrjax.geometry import circular_mean, wrap_angle
 from pdrjax.io.streams import StreamInfo
 from pdrjax.magnetics import EllipsoidFit
-from pdrjax.magnetics.ellipsoid import FitResult
 from pdrjax.pdr import PdrParams, PdrResult
 from pdrjax.types import Recording
 
@@ -99,7 +99,6 @@ class Diagnosis:
 
 
 _align = eqx.filter_jit(lambda alignment, *args: alignment.align(*args))
-_headings = eqx.filter_jit(heading_from_quat)
 
 
 def _window_rates(t: np.ndarray, heading: np.ndarray, n: int) -> np.ndarray:
@@ -116,14 +115,10 @@ def _best_lag(gyro_rate: np.ndarray, reference_rate: np.ndarray, fs: float, max_
     return float(lags[int(np.argmax(scores))] / fs)
 
 
-def _circular_mean(angles: np.ndarray) -> float:
-    return float(np.arctan2(np.mean(np.sin(angles)), np.mean(np.cos(angles))))
-
-
 def _fit_summary(fit: EllipsoidFit) -> dict:
     return {
         "ok": bool(fit.ok),
-        "result": list(FitResult._name_to_item)[int(np.asarray(fit.result._value))],
+        "result": fit.result_name,
         "field_uT": float(fit.field),
         "rms_uT": float(fit.rms_uT),
         "coverage": float(fit.coverage),
@@ -187,7 +182,7 @@ def diagnose(
         recording.still & recording.valid,
         start,
     )
-    gyro_heading = np.unwrap(np.asarray(_headings(attitude)))
+    gyro_heading = np.unwrap(Estimate.from_quat(t, attitude).heading_rad)
 
     step_headings = {}
     for method, result in results.items():
@@ -217,23 +212,29 @@ def diagnose(
     if landmark_t_s is not None:
         landmark_t_s = np.asarray(landmark_t_s, float)
         landmarks_en_m = np.asarray(landmarks_en_m, float)
-        for k in range(landmark_t_s.shape[0] - 1):
-            d_en = landmarks_en_m[k + 1] - landmarks_en_m[k]
-            if np.hypot(*d_en) < 1.0:  # the same landmark twice: no bearing
-                continue
-            bearing = float(np.arctan2(d_en[0], d_en[1]))
-            for method, (ts, heading) in step_headings.items():
-                inside = (ts >= landmark_t_s[k]) & (ts < landmark_t_s[k + 1])
-                if inside.any():
-                    error = _circular_mean(heading[inside] - bearing)
+        d_en = np.diff(landmarks_en_m, axis=0)
+        segments = np.flatnonzero(
+            np.hypot(d_en[:, 0], d_en[:, 1]) >= 1.0
+        )  # the same landmark twice: no bearing
+        bearing = np.arctan2(d_en[segments, 0], d_en[segments, 1])
+        begin, end = landmark_t_s[segments], landmark_t_s[segments + 1]
+        errors = {}
+        for method, (ts, heading) in step_headings.items():
+            # (segments, steps): each segment's steps weigh 1 in its circular mean, one call per method.
+            inside = (ts >= begin[:, None]) & (ts < end[:, None])
+            error = np.asarray(circular_mean(heading - bearing[:, None], weights=inside, axis=-1))
+            errors[method] = (inside.any(axis=1), error)
+        for i, k in enumerate(segments):
+            for method, (any_step, error) in errors.items():
+                if any_step[i]:
                     rows.append(
                         {
-                            "segment": k,
-                            "t_start_s": landmark_t_s[k],
-                            "t_end_s": landmark_t_s[k + 1],
-                            "bearing_deg": np.degrees(bearing),
+                            "segment": int(k),
+                            "t_start_s": begin[i],
+                            "t_end_s": end[i],
+                            "bearing_deg": np.degrees(bearing[i]),
                             "method": method,
-                            "error_deg": np.degrees(error),
+                            "error_deg": np.degrees(error[i]),
                         }
                     )
     return Diagnosis(
@@ -275,7 +276,7 @@ def diagnosis_figure(diagnosis: Diagnosis, *, ax=None, title: str = ""):
         fig = ax[0].figure
     t0 = d.t_s[np.argmax(d.walk)]
     rel = d.t_s - t0
-    wrap = lambda a: np.degrees((a + np.pi) % (2 * np.pi) - np.pi)  # noqa: E731
+    wrap = lambda a: np.degrees(np.asarray(wrap_angle(a)))  # noqa: E731
     heading_ax, departure_ax, rate_ax, field_ax = ax
     heading_ax.plot(rel[d.walk], wrap(d.gyro_heading_rad[d.walk]), ",", color="k", label="gyro attitude")
     if d.reference_heading_rad is not None:

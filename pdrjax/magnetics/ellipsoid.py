@@ -68,6 +68,9 @@ class FitResult(eqx.Enumeration):
     )
 
 
+_FIT_RESULT_NAMES = list(FitResult._name_to_item)
+
+
 class EllipsoidFit(eqx.Module):
     """Result of `fit_ellipsoid`: the calibration ``B' = A (B̂ − b)`` (paper Eq. 10) and its quality.
 
@@ -118,6 +121,11 @@ class EllipsoidFit(eqx.Module):
     def ok(self) -> Bool[Array, ""]:
         """True where the fit succeeded."""
         return self.result == FitResult.successful
+
+    @property
+    def result_name(self) -> str:
+        """The `FitResult` member's name (``"successful"``, ``"not_converged"``, …) of a single fit."""
+        return _FIT_RESULT_NAMES[int(np.asarray(self.result._value))]
 
     def correct(self, samples: Float[ArrayLike, "... 3"]) -> Float[Array, "... 3"]:
         """Apply the calibration ``B' = A (B̂ − b)`` (paper Eq. 10).

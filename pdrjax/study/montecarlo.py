@@ -32,7 +32,6 @@ import numpy as np
 import pandas as pd
 
 from pdrjax.evaluate import score_walk
-from pdrjax.magnetics.ellipsoid import FitResult
 from pdrjax.params import flatten, set_paths
 from pdrjax.pdr import SCHEMES, PdrParams, run_schemes
 from pdrjax.sim import Scenario, simulate
@@ -50,8 +49,6 @@ __all__ = [
     "prepare_out_dir",
     "walk_keys",
 ]
-
-_FIT_NAMES = list(FitResult._name_to_item)
 
 
 def walk_keys(seed: int, start: int, stop: int) -> jax.Array:
@@ -147,15 +144,15 @@ def _view(tree, *index):
 
 def _score(result, recording, truth) -> dict[str, float]:
     metrics = score_walk(result, recording, truth)
-    code = int(result.fit.result._value)
     row = {k: v for k, v in vars(metrics).items() if k != "steps"}
+    fit_result = result.fit.result_name  # host arithmetic: this runs once per walk × scheme × point
     row.update(
         num_steps=int(np.sum(result.steps.mask)),
         step_precision=metrics.steps.precision,
         step_recall=metrics.steps.recall,
         step_f1=metrics.steps.f1,
-        fit_result=_FIT_NAMES[code],
-        fit_ok=code == 0,
+        fit_result=fit_result,
+        fit_ok=fit_result == "successful",
     )
     return row
 

@@ -165,15 +165,17 @@ def monte_carlo_task(config: Config, out_dir: Path, *, progress: bool = True) ->
     study = config.study
     settings = flatten_settings(config)
     description = describe(scenario, params, study.schemes, study.grid, study.num_walks, study.seed, settings)
-    wanted = _figure_names(config) if study.figures else []
+    sweeps = [p for p, values in (study.grid or {}).items() if len(values) > 1]
+    wanted = ["calibration.png", "trajectories.png", "errors.png", *(f"sweep_{p}.png" for p in sweeps)]
+    wanted = wanted if study.figures else []
     drawn = all((out_dir / name).exists() for name in wanted)
     table = finished(out_dir, description)
     skipped = table is not None
-    kept = []
     if not skipped or not drawn:
         # The figure walk comes back whole from the Monte Carlo itself; with the results already on
         # disk only its chunk runs again.
-        table, kept = monte_carlo(
+        keep = [] if drawn else [study.figure_walk]
+        out = monte_carlo(
             scenario,
             params,
             schemes=study.schemes,
@@ -184,34 +186,28 @@ def monte_carlo_task(config: Config, out_dir: Path, *, progress: bool = True) ->
             out_dir=out_dir,
             config=settings,
             progress=progress,
-            keep_walks=[study.figure_walk],
+            keep_walks=keep,
         )
+        table, kept = out if keep else (out, [])
     summary = summarize(table)
     output = _output(config, out_dir, table, summary, table_markdown(summary), skipped)
     if drawn:
         output.files += [out_dir / name for name in wanted]
     else:
-        output.files += _figures(config, kept[0], table, summary, out_dir, wanted)
+        output.files += _figures(kept[0], table, summary, sweeps, [out_dir / name for name in wanted])
     return output
 
 
-def _figure_names(config: Config) -> list[str]:
-    grid = config.study.grid or {}
-    sweeps = [p for p in grid if len(grid[p]) > 1]
-    return ["calibration.png", "trajectories.png", "errors.png", *(f"sweep_{p}.png" for p in sweeps)]
-
-
-def _figures(config: Config, walk: KeptWalk, table, summary, out_dir: Path, names: list[str]) -> list[Path]:
+def _figures(walk: KeptWalk, table, summary, sweeps: list[str], paths: list[Path]) -> list[Path]:
     """The task's figures, of walk ``study.figure_walk`` at the first parameter point."""
-    grid = config.study.grid or {}
     any_result = next(iter(walk.results.values()))
     drawn = [
         figures.calibration_figure(walk.recording, any_result.fit),
         figures.trajectories_figure(walk.results, walk.truth),
         figures.error_distribution_figure(table, paper=PAPER_CLOSED_LOOP_PERCENT),
-        *(figures.sweep_figure(summary, p) for p in grid if len(grid[p]) > 1),
+        *(figures.sweep_figure(summary, p) for p in sweeps),
     ]
-    return [figures.save_figure(fig, out_dir / name) for fig, name in zip(drawn, names, strict=True)]
+    return [figures.save_figure(fig, path) for fig, path in zip(drawn, paths, strict=True)]
 
 
 def real_data_output(

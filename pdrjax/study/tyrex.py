@@ -5,9 +5,9 @@ texting walks (`pdrjax.evaluate.evaluate_walk`).
 walk with a capture is scored. Each walk is paired with the ``calib_mag_*`` folder (under ``data.path``,
 its ``android/`` and the optional ``data.calibration_path``) recorded the same local day (UTC+2,
 ``record.properties`` StartTime), the closest in time if several (`pdrjax.evaluate.pick_calibration`); a
-walk without a same-day folder is an error, and the folder each walk used is printed; pdrjax's ellipsoid and sphere are fitted on that folder's raw magnetometer. ``study.sync`` (``file`` or
-``gyro``) picks the capture time alignment scored, ``study.warmup_s`` the seconds not scored after the
-first sample.
+walk without a same-day folder is an error, and the folder each walk used is printed. pdrjax's ellipsoid
+and sphere are fitted on that folder's raw magnetometer. ``study.sync`` (``file`` or ``gyro``) picks the
+capture time alignment scored, ``study.warmup_s`` the seconds not scored after the first sample.
 
 Estimators: the references (`pdrjax.evaluate.REFERENCE_ESTIMATORS`: Android's rotation vector ``rv``,
 x-io's Fusion AHRS ``fus_ell`` and ``fus_rej``, gyroscope-only ``gyro``) and pdrjax's

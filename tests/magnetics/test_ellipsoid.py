@@ -349,6 +349,7 @@ def test_bad_reference_field_under_vmap_is_a_result_code():
     fits = jax.vmap(lambda r, f: fit_ellipsoid(r, reference_field=f))(readings, jnp.array([50.0, -3.0]))
     assert bool(member(fits, 0).result == FitResult.successful)
     assert bool(member(fits, 1).result == FitResult.invalid_reference_field)
+    assert [member(fits, i).result_name for i in (0, 1)] == ["successful", "invalid_reference_field"]
 
 
 def test_complex_input_raises_type_error():
