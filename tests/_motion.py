@@ -1,4 +1,5 @@
-"""Synthetic motion shared by the filter tests: body-frame field of a sensor tumbling in a fixed field."""
+"""Synthetic motion shared by the tests: body-frame field of a sensor tumbling in a fixed field, and the
+short simulated session of the pipeline tests."""
 
 import jax
 import jax.numpy as jnp
@@ -6,6 +7,7 @@ import jax.random as jr
 import numpy as np
 
 from pdrjax import geometry
+from pdrjax.sim import Scenario
 
 FIELD_UT = 50.0
 # Chongqing-like field direction (inclination ~46°) in ENU: (east, north, up) components.
@@ -27,3 +29,12 @@ def tumbling_field(key, num_steps, field_nav=FIELD_NAV):
 
     _, quats = jax.lax.scan(step, geometry.random_quaternion(key=k_q), rates)
     return geometry.quat_rotate(geometry.quat_conjugate(quats), jnp.broadcast_to(field_nav, (num_steps, 3)))
+
+
+def short_session():
+    """The short simulated session the pipeline tests share (15 s calibration, 5 s still, 60 s walk).
+
+    One shape for all of them: the simulator and every pipeline stage compile once per session shape
+    and process, so tests on this shape reuse each other's compiled programs.
+    """
+    return Scenario(calibration_s=15.0, still_s=5.0, walk_s=60.0)

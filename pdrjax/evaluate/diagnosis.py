@@ -27,7 +27,6 @@ from __future__ import annotations
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
-import equinox as eqx
 import numpy as np
 import pandas as pd
 
@@ -97,8 +96,6 @@ class Diagnosis:
         row.update({f"fit.{k}": v for k, v in self.fit.items()})
         return row
 
-
-_align = eqx.filter_jit(lambda alignment, *args: alignment.align(*args))
 
 
 def _window_rates(t: np.ndarray, heading: np.ndarray, n: int) -> np.ndarray:
@@ -173,8 +170,7 @@ def diagnose(
 
     field_raw = np.linalg.norm(np.asarray(recording.mag), axis=1)
     corrected = np.asarray(fit.correct(recording.mag)) if bool(fit.ok) else np.asarray(recording.mag)
-    attitude, _ = _align(
-        params.alignment,
+    attitude, _ = params.alignment.align(
         recording.acc,
         recording.gyr,
         recording.mag,

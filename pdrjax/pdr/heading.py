@@ -183,6 +183,9 @@ class Alignment(eqx.Module):
         if not self.fallback_s > 0:
             raise ValueError(f"Alignment: fallback_s must be positive, got {self.fallback_s}")
 
+    # One compiled program per recording shape, shared by every scheme and every call (an eager
+    # ``lax.scan`` would compile its closure again on each call).
+    @eqx.filter_jit
     def align(
         self,
         acc: Float[Array, "T 3"],

@@ -336,7 +336,6 @@ def _headings(attitude: Array, field: Array, declination_rad) -> tuple[Array, Ar
 
 
 def _run_prepared(recording: Recording, params: PdrParams, prepared: _Prepared, max_steps: int) -> PdrResult:
-    dtype = recording.acc.dtype
     steps = params.steps.detect(recording.acc, fs=recording.fs, mask=prepared.walk, max_steps=max_steps)
     if not is_traced(steps.num_steps) and int(steps.num_steps) == 0:
         raise ValueError(
@@ -344,6 +343,13 @@ def _run_prepared(recording: Recording, params: PdrParams, prepared: _Prepared, 
             f"(steps.threshold_mps2={float(params.steps.threshold_mps2)}, "
             f"steps.min_interval_s={float(params.steps.min_interval_s)})"
         )
+    return _from_steps(params, prepared, steps, recording.acc.dtype)
+
+
+@eqx.filter_jit
+def _from_steps(params: PdrParams, prepared: _Prepared, steps: Steps, dtype) -> PdrResult:
+    """Step lengths, headings, fusion and dead reckoning from the detected steps: one compiled program per
+    recording shape and strategy, shared by the calls (eager, each ``lax.scan`` would compile anew)."""
     lengths = params.length(steps)
     gyro_heading, mag_heading = _headings(
         prepared.attitude[steps.index], prepared.field[steps.index], params.alignment.declination_rad
@@ -390,7 +396,7 @@ def run_smooth(
     With the `Robust` fusion the heading is the disturbance-aware filter's at every sample (see `Robust`).
     """
     params = PdrParams() if params is None else params
-    detector, model = params.steps, params.length
+    detector = params.steps
     if not is_traced(recording.fs, detector.min_interval_s):
         needed = float(detector.min_interval_s) * float(recording.fs)
         if needed >= interval_window:
@@ -399,6 +405,15 @@ def run_smooth(
                 f"{interval_window}; pass interval_window={int(needed) + 2} or more"
             )
     prepared = _prepare(recording, params, scheme, max_calibration_samples, fit)
+    return _relaxed_from_prepared(recording, params, prepared, interval_window)
+
+
+@eqx.filter_jit
+def _relaxed_from_prepared(
+    recording: Recording, params: PdrParams, prepared: _Prepared, interval_window: int
+) -> SmoothPdrResult:
+    """`run_smooth` after the shared preparation: one compiled program per recording shape and strategy."""
+    detector, model = params.steps, params.length
     fusion, context = prepared.fusion, prepared.context
     lags = jnp.arange(1, interval_window + 1)
     dtype = recording.acc.dtype

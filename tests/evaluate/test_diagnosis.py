@@ -3,17 +3,18 @@
 import jax.random as jr
 import numpy as np
 import pytest
+from _motion import short_session
 
 from pdrjax.evaluate import diagnose, diagnosis_figure
 from pdrjax.io.streams import stream_info
 from pdrjax.pdr import PdrParams, run
-from pdrjax.sim import Scenario, simulate
+from pdrjax.sim import simulate
 
 
 @pytest.fixture(scope="module")
 def walk():
     # The scenario and key of evaluate/test_landmarks, so the compiled pipeline is shared.
-    recording, truth = simulate(Scenario(calibration_s=15.0, still_s=5.0, walk_s=60.0), key=jr.PRNGKey(8))
+    recording, truth = simulate(short_session(), key=jr.PRNGKey(8))
     params = PdrParams()
     results = {"gyro_only": run(recording, params, scheme="gyro_only")}
     own = diagnose(recording, results, params)

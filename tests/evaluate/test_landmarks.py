@@ -4,6 +4,7 @@ import jax.numpy as jnp
 import jax.random as jr
 import numpy as np
 import pytest
+from _motion import short_session
 
 from pdrjax.evaluate import (
     best_rotation,
@@ -14,13 +15,13 @@ from pdrjax.evaluate import (
 )
 from pdrjax.magnetics import MagneticErrors
 from pdrjax.pdr import Alignment, FactoryCalibrated, PdrParams, closed_loop_error_percent, dead_reckon, run
-from pdrjax.sim import Scenario, distort_recording, simulate
+from pdrjax.sim import distort_recording, simulate
 
 
 @pytest.fixture(scope="module")
 def walk():
     # The scenario of evaluate/test_simulated, so the compiled pipeline is shared within a test session.
-    recording, truth = simulate(Scenario(calibration_s=15.0, still_s=5.0, walk_s=60.0), key=jr.PRNGKey(8))
+    recording, truth = simulate(short_session(), key=jr.PRNGKey(8))
     return recording, truth, run(recording, scheme="gyro_only")
 
 

@@ -5,6 +5,7 @@ import jax.numpy as jnp
 import jax.random as jr
 import numpy as np
 import pytest
+from _motion import short_session
 
 from pdrjax.evaluate import (
     absolute_trajectory_error,
@@ -15,7 +16,7 @@ from pdrjax.evaluate import (
     step_scores,
 )
 from pdrjax.pdr import run
-from pdrjax.sim import Scenario, simulate
+from pdrjax.sim import simulate
 
 
 def test_matching_is_one_to_one_within_the_tolerance():
@@ -58,7 +59,7 @@ def test_ate_and_heading_rmse_known_answers():
 
 
 def test_score_walk_on_a_simulated_walk():
-    recording, truth = simulate(Scenario(calibration_s=15.0, still_s=5.0, walk_s=60.0), key=jr.PRNGKey(8))
+    recording, truth = simulate(short_session(), key=jr.PRNGKey(8))
     metrics = score_walk(run(recording, scheme="gyro_only"), recording, truth)
     assert metrics.steps.f1 > 0.98
     assert abs(metrics.distance_error_percent) < 10.0
@@ -70,7 +71,7 @@ def test_score_walk_on_a_simulated_walk():
 
 
 def test_positions_at_landmark_times_interpolate_the_step_track():
-    recording, truth = simulate(Scenario(calibration_s=15.0, still_s=5.0, walk_s=60.0), key=jr.PRNGKey(8))
+    recording, truth = simulate(short_session(), key=jr.PRNGKey(8))
     result = run(recording, scheme="gyro_only")
     mask = np.asarray(result.steps.mask)
     times = np.asarray(result.steps.times)[mask]

@@ -4,6 +4,7 @@ import jax.numpy as jnp
 import jax.random as jr
 import numpy as np
 import pytest
+from _motion import short_session
 
 from pdrjax import geometry
 from pdrjax.magnetics import ErrorRanges
@@ -24,6 +25,7 @@ from pdrjax.pdr import (
 )
 from pdrjax.sim import IDEAL, Scenario, simulate
 from pdrjax.sim.environment import CHONGQING_DECLINATION_RAD, earth_field
+from pdrjax.types import stack_recordings
 
 G = 9.80665
 
@@ -169,23 +171,25 @@ def test_three_schemes_rank_as_the_papers_on_a_simulated_walk():
 
 
 def test_run_vmaps_over_walks():
-    scenario = Scenario(calibration_s=15.0, still_s=5.0, walk_s=60.0)
-    keys = jr.split(jr.PRNGKey(4), 2)
-    recordings, _ = jax.vmap(lambda k: simulate(scenario, key=k))(keys)
-    batched = jax.vmap(lambda r: run(r, scheme="online").closed_loop_percent)(recordings)
-    for i in range(2):
-        single = run(jax.tree.map(lambda x, i=i: x[i], recordings), scheme="online").closed_loop_percent
+    # Two walks of the shared session shape, simulated one at a time (the simulator's own vmap is tested
+    # in tests/sim), so that the singles below reuse the programs the other tests compiled.
+    walks = [simulate(short_session(), key=key)[0] for key in jr.split(jr.PRNGKey(4), 2)]
+    batched = jax.jit(jax.vmap(lambda r: run(r, scheme="online").closed_loop_percent))(
+        stack_recordings(walks)
+    )
+    for i, walk in enumerate(walks):
+        single = run(walk, scheme="online").closed_loop_percent
         np.testing.assert_allclose(batched[i], single, rtol=1e-9)
 
 
 def test_unknown_scheme_raises():
-    recording, _ = simulate(Scenario(calibration_s=10.0, still_s=2.0, walk_s=20.0), key=jr.PRNGKey(5))
+    recording, _ = simulate(short_session(), key=jr.PRNGKey(5))
     with pytest.raises(ValueError, match="scheme must be one of"):
         run(recording, scheme="magic")
 
 
 def test_recordings_the_pipeline_cannot_use_raise_clear_errors():
-    recording, _ = simulate(Scenario(calibration_s=10.0, still_s=2.0, walk_s=20.0), key=jr.PRNGKey(6))
+    recording, _ = simulate(short_session(), key=jr.PRNGKey(6))
     no_still = eqx.tree_at(lambda r: r.still, recording, jnp.zeros_like(recording.still))
     with pytest.raises(ValueError, match="no still phase"):
         run(no_still)
@@ -215,7 +219,7 @@ def test_new_parameter_values_do_not_recompile(monkeypatch):
         "_track_jit",
         eqx.filter_jit(eqx.debug.assert_max_traces(online_module._track, max_traces=1)),
     )
-    recording, _ = simulate(Scenario(calibration_s=10.0, still_s=2.0, walk_s=20.0), key=jr.PRNGKey(7))
+    recording, _ = simulate(short_session(), key=jr.PRNGKey(7))
     run(recording, scheme="online")
     run(recording, OTHER_VALUES, scheme="online")
 
@@ -230,7 +234,7 @@ OTHER_VALUES = PdrParams(
 def test_the_jitted_pipeline_traces_once_for_any_parameter_values():
     """Numbers in the parameter tree are arrays: a new value is traced, not compiled in (a Python
     float would be static under ``eqx.filter_jit`` and compile once per value)."""
-    recording, _ = simulate(Scenario(calibration_s=10.0, still_s=2.0, walk_s=20.0), key=jr.PRNGKey(7))
+    recording, _ = simulate(short_session(), key=jr.PRNGKey(7))
     closed_loop = eqx.filter_jit(
         eqx.debug.assert_max_traces(
             lambda r, p: run(r, p, scheme="initial").closed_loop_percent, max_traces=1
@@ -274,7 +278,7 @@ def test_calibration_samples_keeps_all_or_an_even_subsample():
 def test_run_schemes_shares_the_fit_and_equals_run():
     from pdrjax.pdr import run_schemes
 
-    recording, _ = simulate(Scenario(calibration_s=10.0, still_s=2.0, walk_s=20.0), key=jr.PRNGKey(9))
+    recording, _ = simulate(short_session(), key=jr.PRNGKey(9))
     together = run_schemes(recording, schemes=("initial", "online"))
     for scheme, result in together.items():
         alone = run(recording, scheme=scheme)

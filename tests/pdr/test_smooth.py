@@ -5,6 +5,7 @@ import jax.numpy as jnp
 import jax.random as jr
 import numpy as np
 import pytest
+from _motion import short_session
 
 from pdrjax.params import get_path, set_paths
 from pdrjax.pdr import (
@@ -18,9 +19,9 @@ from pdrjax.pdr import (
     run,
     run_smooth,
 )
-from pdrjax.sim import Scenario, simulate
+from pdrjax.sim import simulate
 
-SHORT = Scenario(calibration_s=15.0, still_s=5.0, walk_s=60.0)
+SHORT = short_session()
 
 
 @pytest.fixture(scope="module")
