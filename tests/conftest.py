@@ -1,10 +1,13 @@
 """Test-wide JAX settings: float64 and strict rank/dtype promotion, so that silent broadcasting or an
 accidental float32/float64 mix fails loudly in tests.
 
-Compiled programs go to one persistent XLA cache per test run (a fresh temporary folder, removed at the
-end, shared with the subprocesses the tests start through the environment: notebooks, README blocks, the
-entry point), so a program that several tests or processes build is compiled once per run. The cache
-only skips recompiling an identical program; every test still executes it.
+The subprocesses the tests start (notebooks, README blocks, the entry point) share one persistent XLA
+cache per test run, a fresh temporary folder passed through the environment and removed at the end, so a
+program that several of them build is compiled once per run. The cache only skips recompiling an
+identical program; every test still executes it. This process does not write to it: its float64
+programs are not the ones its float32 children compile, its own in-memory cache already shares programs
+between tests, and serialising one of its executables aborted the interpreter (jaxlib 0.10.2, in
+``put_executable_and_time``, at the same test on two full runs; the test alone passes).
 """
 
 import atexit
@@ -21,6 +24,7 @@ import jax
 
 import pdrjax  # noqa: F401  (applies pdrjax's platform work-arounds before the backend starts)
 
+jax.config.update("jax_enable_compilation_cache", False)  # this process only; children read the variable
 jax.config.update("jax_enable_x64", True)
 jax.config.update("jax_numpy_rank_promotion", "raise")
 jax.config.update("jax_numpy_dtype_promotion", "strict")
