@@ -5,9 +5,8 @@ The subprocesses the tests start (notebooks, README blocks, the entry point) sha
 cache per test run, a fresh temporary folder passed through the environment and removed at the end, so a
 program that several of them build is compiled once per run. The cache only skips recompiling an
 identical program; every test still executes it. This process does not write to it: its float64
-programs are not the ones its float32 children compile, its own in-memory cache already shares programs
-between tests, and serialising one of its executables aborted the interpreter (jaxlib 0.10.2, in
-``put_executable_and_time``, at the same test on two full runs; the test alone passes).
+programs are not the ones its float32 children compile, and its own in-memory cache already shares
+programs between tests.
 """
 
 import atexit
