@@ -1,12 +1,11 @@
-"""Test-wide JAX settings: float64 and strict rank/dtype promotion, so that silent broadcasting or an
-accidental float32/float64 mix fails loudly in tests.
+"""Test-wide settings: float64 and strict rank/dtype promotion, so that silent broadcasting or an
+accidental float32/float64 mix fails loudly in tests; unoptimised machine code, so that programs compile
+faster; and one persistent XLA cache per test run.
 
-The subprocesses the tests start (notebooks, README blocks, the entry point) share one persistent XLA
-cache per test run, a fresh temporary folder passed through the environment and removed at the end, so a
-program that several of them build is compiled once per run. The cache only skips recompiling an
-identical program; every test still executes it. This process does not write to it: its float64
-programs are not the ones its float32 children compile, and its own in-memory cache already shares
-programs between tests.
+The cache is a fresh temporary folder passed through the environment (so `make test`'s worker processes
+and the subprocesses the tests start, notebooks, README blocks and the entry point, all share it) and
+removed at the end: a program that several processes build is compiled once per run. It only skips
+recompiling an identical program; every test still executes it.
 """
 
 import atexit
@@ -18,14 +17,19 @@ import tempfile
 if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
     os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="pdrjax-test-xla-cache-")
     atexit.register(shutil.rmtree, os.environ["JAX_COMPILATION_CACHE_DIR"], ignore_errors=True)
-os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.2")
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.1")
+# Unoptimised machine code (LLVM -O0; XLA's own graph passes still run, and the arithmetic is the same
+# IEEE arithmetic) compiles about twice as fast, and compiling, not running, is most of this suite's
+# time (measured on tests/sim/test_sim.py and tests/pdr/test_steps.py: 213 s at the default level, 101 s
+# at 0). Set before JAX starts; the subprocesses the tests start inherit it.
+if "--xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} --xla_backend_optimization_level=0".strip()
 
 import jax
 import pytest
 
 import pdrjax  # noqa: F401  (applies pdrjax's platform work-arounds before the backend starts)
 
-jax.config.update("jax_enable_compilation_cache", False)  # this process only; children read the variable
 jax.config.update("jax_enable_x64", True)
 jax.config.update("jax_numpy_rank_promotion", "raise")
 jax.config.update("jax_numpy_dtype_promotion", "strict")
@@ -53,3 +57,13 @@ def _bounded_compiled_programs():
     if _mapping_count() > _MAX_MAPPINGS:
         jax.clear_caches()
         gc.collect()
+
+
+# Test files that start subprocesses running for minutes go first: under `make test`'s two worker
+# processes (pytest-xdist, one file per worker at a time) the short files then fill in beside them
+# instead of one long file running alone at the end.
+_LONG_FILES_FIRST = ("test_notebooks.py", "test_experiments.py", "test_readme.py")
+
+
+def pytest_collection_modifyitems(items):
+    items.sort(key=lambda item: item.path.name not in _LONG_FILES_FIRST)  # stable: the rest keep their order

@@ -27,17 +27,15 @@ SMALL = {
 
 
 def _kernel_env(out_dir: Path) -> dict[str, str]:
-    # The run's compilation cache comes from tests/conftest.py through the environment: notebooks that
-    # compile the same program (the Monte Carlo's batch runner for the same session shape) compile it once.
+    # The run's compilation cache and XLA flags come from tests/conftest.py through the environment:
+    # notebooks that compile the same program (the Monte Carlo's batch runner for the same session shape)
+    # compile it once.
     env = dict(os.environ)
     env.update(SMALL)
     env.update(
         PDRJAX_NOTEBOOK_OUT=str(out_dir),  # figures go to the test's temporary folder, not outputs/
         MPLBACKEND="Agg",
         JAX_PLATFORMS="cpu",
-        # Unoptimised machine code compiles 3-4x faster; with a few short walks per notebook compiling,
-        # not running, is what takes the time (measured: 87 s instead of 113 s for the three notebooks).
-        XLA_FLAGS=f"{os.environ.get('XLA_FLAGS', '')} --xla_backend_optimization_level=0".strip(),
         PYDEVD_DISABLE_FILE_VALIDATION="1",  # silences ipykernel's debugger warning about frozen modules
     )
     return env

@@ -89,14 +89,12 @@ def test_readme_has_python_blocks():
 def test_every_python_block_runs_in_order_in_a_fresh_interpreter():
     blocks = python_blocks(readme())
     # None of this process's JAX settings (x64, strict promotion) reach the blocks; the run's compilation
-    # cache does (tests/conftest.py), since it changes how fast a block runs, not its result.
-    keep = ("JAX_COMPILATION_CACHE_DIR", "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS")
+    # cache and XLA flags do (tests/conftest.py), since they change how fast a block runs, not its result.
+    keep = ("JAX_COMPILATION_CACHE_DIR", "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "XLA_FLAGS")
     env = {k: v for k, v in os.environ.items() if not k.startswith(("JAX_", "XLA_FLAGS")) or k in keep}
     env.update(
         MPLBACKEND="Agg",
         JAX_PLATFORMS="cpu",
-        # Unoptimised machine code compiles several times faster; compiling is most of these blocks' time.
-        XLA_FLAGS="--xla_backend_optimization_level=0",
     )
     process = subprocess.run(
         [sys.executable, "-c", RUNNER],
