@@ -4,6 +4,7 @@ online residual-bias UKF (Eq. 11–24)."""
 from pdrjax.magnetics.ellipsoid import NUM_PARAMETERS as NUM_PARAMETERS
 from pdrjax.magnetics.ellipsoid import EllipsoidFit as EllipsoidFit
 from pdrjax.magnetics.ellipsoid import FitResult as FitResult
+from pdrjax.magnetics.ellipsoid import SpherePrior as SpherePrior
 from pdrjax.magnetics.ellipsoid import fit_ellipsoid as fit_ellipsoid
 from pdrjax.magnetics.error_model import ErrorRanges as ErrorRanges
 from pdrjax.magnetics.error_model import MagneticErrors as MagneticErrors
@@ -27,6 +28,7 @@ __all__ = [
     "MagneticErrors",
     "ResidualBiasFilter",
     "SphereFit",
+    "SpherePrior",
     "distort",
     "fit_ellipsoid",
     "fit_sphere",

@@ -33,8 +33,10 @@ from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
 from pdrjax._platform import is_traced
 from pdrjax.filters.linalg import pack_symmetric3, unpack_symmetric3
+from pdrjax.magnetics.sphere import fit_sphere_core
+from pdrjax.params import number, require
 
-__all__ = ["EllipsoidFit", "FitResult", "fit_ellipsoid"]
+__all__ = ["EllipsoidFit", "FitResult", "SpherePrior", "fit_ellipsoid"]
 
 NUM_PARAMETERS = 9
 """An ellipsoid has 9 parameters: the centre (3) and a symmetric shape matrix (6)."""
@@ -69,6 +71,39 @@ class FitResult(eqx.Enumeration):
 
 
 _FIT_RESULT_NAMES = list(FitResult._name_to_item)
+
+
+class SpherePrior(eqx.Module):
+    """A Gaussian prior toward a scaled sphere of plausible size: `fit_ellipsoid` then returns the MAP fit.
+
+    A calibration waved by hand covers the sphere of directions only partly and sees a field that changes
+    near the body. A free ellipsoid can then buy a slightly smaller misfit with a shape and size far from
+    any real sensor (fields of hundreds of µT on phone recordings). The prior adds seven residual rows to
+    the least-squares problem: the relative deviation of the shape from a sphere, ``(S / s̄ − I)`` with
+    ``s̄ = tr(S) / 3`` (six entries, off-diagonals × √2), over ``shape_std``, and the error of the log of
+    the ellipsoid's geometric-mean radius ``R`` (raw units, µT) against the log of the prior field, over
+    ``field_log_std``. Both are multiplied by the samples' relative radial noise (estimated from a sphere
+    fit of the same samples, an upper bound), so that they weigh against the samples as a prior with these
+    standard deviations does. Where the samples determine the ellipsoid (good coverage, thousands of
+    samples) the prior moves it by a small fraction of its standard errors; where they do not, it holds
+    the shape near a sphere and the size near the field instead of letting them run away.
+
+    Attributes:
+        shape_std: prior standard deviation of each entry of ``S / s̄ − I`` (soft iron and scale-factor
+            differences relative to the mean gain; phones are within a few per cent), dimensionless.
+        field_log_std: prior standard deviation of ``log R`` (0.25: about ±25 %).
+        field_uT: prior field strength, µT; NaN (default) takes ``reference_field`` when given, else the
+            radius of the sphere fit of the same samples (`pdrjax.magnetics.fit_sphere`).
+    """
+
+    shape_std: Float[Array, ""] = number(0.1)
+    field_log_std: Float[Array, ""] = number(0.25)
+    field_uT: Float[Array, ""] = number(float("nan"))
+
+    def __check_init__(self):
+        require(self, "shape_std", lambda v: np.isfinite(v) & (v > 0), "finite and positive")
+        require(self, "field_log_std", lambda v: np.isfinite(v) & (v > 0), "finite and positive")
+        require(self, "field_uT", lambda v: np.isnan(v) | (np.isfinite(v) & (v > 0)), "NaN or a positive µT")
 
 
 class EllipsoidFit(eqx.Module):
@@ -207,6 +242,33 @@ def _radial_residuals(params: Array, args: tuple[Array, Array]) -> Array:
     return _weighted_radial(params, u, weights)
 
 
+def _determinant(shape_entries: Array) -> Array:
+    """det of the symmetric 3x3 matrix packed as (xx, yy, zz, xy, xz, yz), written out (elementwise
+    under vmap, where a batched LU of 3x3 matrices is slow on CPU)."""
+    a, b, c, d, e, f = (shape_entries[i] for i in range(6))
+    return a * b * c + 2 * d * e * f - a * f * f - b * e * e - c * d * d
+
+
+def _prior_rows(params: Array, log_scale: Array, log_field: Array, shape_weight: Array, size_weight: Array):
+    """The seven residual rows of a `SpherePrior` (see its docstring), already weighted."""
+    entries = params[3:]
+    trace = entries[0] + entries[1] + entries[2]
+    mean_gain = jnp.where(jnp.abs(trace) > 0, trace / 3.0, 1.0)
+    deviation = entries / mean_gain - jnp.asarray([1.0, 1.0, 1.0, 0.0, 0.0, 0.0], params.dtype)
+    deviation = deviation * jnp.asarray(
+        [1.0, 1.0, 1.0, math.sqrt(2.0), math.sqrt(2.0), math.sqrt(2.0)], params.dtype
+    )
+    tiny = jnp.finfo(params.dtype).tiny
+    log_radius = log_scale - jnp.log(jnp.maximum(jnp.abs(_determinant(entries)), tiny)) / 3.0
+    return jnp.concatenate([shape_weight * deviation, (size_weight * (log_radius - log_field))[None]])
+
+
+def _map_residuals(params: Array, args: tuple[Array, Array, tuple[Array, ...]]) -> Array:
+    """The radial residuals followed by the prior's rows."""
+    u, weights, prior_args = args
+    return jnp.concatenate([_weighted_radial(params, u, weights), _prior_rows(params, *prior_args)])
+
+
 def _algebraic_start(u: Array, weights: Array) -> Array:
     """Closed-form quadric fit ``uᵀ M u + 2 vᵀ u = 1`` -> start parameters (centre, S) with ``S² ∝ M``.
 
@@ -283,10 +345,60 @@ def _coverage(directions: Array, valid: Array) -> Array:
     return distinct.astype(directions.dtype) / _COVERAGE_CELLS
 
 
+def _variance_inflation(residuals: Array, valid: Array) -> Array:
+    """``(1 + ρ) / (1 − ρ)``, ρ the lag-one autocorrelation of the residuals in sample order (over pairs
+    of valid neighbours), clipped to [0, 1): the factor by which AR(1)-correlated residuals overstate
+    the information in their count. A field that drifts while the phone is waved (near the body, on a
+    phone whose output is already filtered) makes ρ ≈ 0.99; white sensor noise makes it ≈ 0. At most the
+    number of samples (never fewer than one effective sample)."""
+    dtype = residuals.dtype
+    weights = valid.astype(dtype)
+    count = jnp.maximum(jnp.sum(weights), 1.0)
+    centred = (residuals - jnp.sum(residuals * weights) / count) * weights
+    pairs = weights[1:] * weights[:-1]
+    covariance = jnp.sum(centred[1:] * centred[:-1] * pairs) / jnp.maximum(jnp.sum(pairs), 1.0)
+    variance = jnp.sum(centred * centred) / count
+    rho = jnp.clip(covariance / jnp.where(variance > 0, variance, 1.0), 0.0, 1.0 - 1.0 / count)
+    return jnp.minimum((1.0 + rho) / (1.0 - rho), count)
+
+
+def _prior_arguments(
+    prior: SpherePrior,
+    samples: Array,
+    valid: Array,
+    mean: Array,
+    scale: Array,
+    reference_field: Array,
+    has_reference: bool,
+    inflation: Array,
+) -> tuple[tuple[Array, ...], Array, Array]:
+    """The prior's row arguments (log scale, log field, row weights), the relative radial noise they
+    are weighted for (a sphere fit's RMS residual over its radius, ≥ the ellipsoid's), and the start:
+    that sphere, in normalised space. The rows are weighted for ``inflation`` (`_variance_inflation`):
+    n samples whose residuals are correlated weigh as n / inflation independent ones."""
+    dtype = samples.dtype
+    sphere = fit_sphere_core(samples, valid)
+    usable = sphere.ok & (sphere.rms_uT > 0)
+    noise = jnp.where(usable, sphere.rms_uT / jnp.where(usable, sphere.radius_uT, 1.0), 0.05)
+    noise = jnp.maximum(noise, jnp.sqrt(jnp.finfo(dtype).eps))
+    given = prior.field_uT.astype(dtype)
+    field = jnp.where(jnp.isnan(given), jnp.where(sphere.ok, sphere.radius_uT, scale), given)
+    if has_reference:
+        field = reference_field
+    field = jnp.where(jnp.isfinite(field) & (field > 0), field, scale)
+    shape_weight = noise * jnp.sqrt(inflation) / prior.shape_std.astype(dtype)
+    size_weight = noise * jnp.sqrt(inflation) / prior.field_log_std.astype(dtype)
+    centre = jnp.where(sphere.ok, (sphere.center_uT - mean) / scale, jnp.zeros(3, dtype))
+    radius = jnp.where(sphere.ok, sphere.radius_uT, scale) / scale
+    start = jnp.concatenate([centre, jnp.asarray([1.0, 1.0, 1.0, 0.0, 0.0, 0.0], dtype) / radius])
+    return (jnp.log(scale), jnp.log(field), shape_weight, size_weight), noise, start
+
+
 def _fit_core(
     samples: Array,
     mask: Array,
     reference_field: Array,
+    prior: SpherePrior | None,
     *,
     has_reference: bool,
     max_steps: int,
@@ -314,19 +426,35 @@ def _fit_core(
     thickness = jnp.sqrt(jnp.clip(principal_variances[0], 0.0) / largest)
     u = centred / scale
 
-    # Refine the algebraic start by Levenberg-Marquardt on the radial residual.
-    args = (u, weights)
+    # Refine the algebraic start by Levenberg-Marquardt on the radial residual (and the prior's rows).
     solver = optx.LevenbergMarquardt(rtol=rtol, atol=atol)
-    solution = optx.least_squares(
-        _radial_residuals, solver, _algebraic_start(u, weights), args, max_steps=max_steps, throw=False
-    )
+    start = _algebraic_start(u, weights)
+    if prior is None:
+        args = (u, weights)
+        solution = optx.least_squares(
+            _radial_residuals, solver, start, args, max_steps=max_steps, throw=False
+        )
+    else:
+        inflation = _variance_inflation(_radial_residuals(start, (u, weights)), valid)
+        prior_args, noise, start = _prior_arguments(
+            prior, samples, valid, mean, scale, reference_field, has_reference, inflation
+        )
+        args = (u, weights, prior_args)
+        solution = optx.least_squares(_map_residuals, solver, start, args, max_steps=max_steps, throw=False)
     params = _positive_definite_gauge(solution.value)
 
-    # Gauss-Newton covariance in normalised space, propagated to the physical gauge.
-    residuals = _radial_residuals(params, args)
+    # Gauss-Newton covariance in normalised space, propagated to the physical gauge. With a prior it is the
+    # posterior's: the prior's rows were weighted for the estimated noise, rescaled here to the fitted one.
+    residuals = _radial_residuals(params, (u, weights))
     sigma2 = jnp.sum(residuals**2) / jnp.maximum(count - NUM_PARAMETERS, 1.0)
     jacobian = _radial_jacobian(params, u, weights)
     curvature = jacobian.T @ jacobian
+    if prior is not None:
+        # Correlated residuals carry less information than their count says: the data's share of the
+        # posterior precision is divided by the same inflation that weighted the prior.
+        prior_jacobian = jax.jacfwd(_prior_rows)(params, *prior_args)
+        curvature = curvature + (sigma2 / noise**2) * prior_jacobian.T @ prior_jacobian
+        sigma2 = sigma2 * inflation
     curvature_eigenvalues = jnp.linalg.eigvalsh(curvature)
     ill_conditioned = curvature_eigenvalues[0] <= 10 * eps * curvature_eigenvalues[-1]
     ridge = eps * jnp.trace(curvature) * jnp.eye(NUM_PARAMETERS, dtype=dtype)
@@ -408,6 +536,7 @@ def fit_ellipsoid(
     rtol: float | None = None,
     atol: float | None = None,
     min_thickness: float = 0.05,
+    prior: SpherePrior | None = None,
     throw: bool = True,
 ) -> EllipsoidFit:
     """Fit the magnetometer error model to readings taken in many orientations (initial calibration).
@@ -427,6 +556,9 @@ def fit_ellipsoid(
             ``max(1e-6, sqrt(eps))`` of the samples' dtype (1e-6 in float64, 3.5e-4 in float32).
         min_thickness: samples whose smallest principal standard deviation is below this fraction of the
             largest are ``degenerate_geometry`` (0.05: a ±3° band around a great circle).
+        prior: a `SpherePrior` for a maximum a posteriori fit held near a scaled sphere of plausible size
+            (for calibrations waved by hand, with partial coverage); default None, the plain least-squares
+            fit of the paper.
         throw: on concrete (non-traced) input, raise if the fit fails: ``ValueError`` for bad input
             (wrong shape, NaN/inf, fewer than 9 samples, degenerate geometry, bad reference field),
             ``RuntimeError`` for a solver failure. Traced calls (under jit/vmap) never raise.
@@ -470,10 +602,13 @@ def fit_ellipsoid(
     concrete = not is_traced(samples, mask, reference_field)
     if concrete and throw:
         _check_concrete(np.asarray(samples), np.asarray(mask), reference_field)
+    if prior is not None and not isinstance(prior, SpherePrior):
+        raise TypeError(f"fit_ellipsoid: prior must be a SpherePrior or None, got {type(prior).__name__}")
     fit = _fit_jit(
         samples,
         mask,
         reference,
+        prior,
         has_reference=has_reference,
         max_steps=max_steps,
         rtol=default_tol if rtol is None else rtol,

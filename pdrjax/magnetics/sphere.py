@@ -61,7 +61,8 @@ class SphereFit(eqx.Module):
 
 
 @jax.jit
-def _fit_core(samples: Array, mask: Array) -> SphereFit:
+def fit_sphere_core(samples: Array, mask: Array) -> SphereFit:
+    """`fit_sphere` without its checks (for other fits that start from or lean on a sphere)."""
     dtype = samples.dtype
     finite = jnp.all(jnp.isfinite(samples), axis=-1)
     any_nonfinite = jnp.any(mask & ~finite)
@@ -145,7 +146,7 @@ def fit_sphere(samples: Float[ArrayLike, "N 3"], mask: Bool[ArrayLike, " N"] | N
                 f"fit_sphere: {bad_rows.size} valid sample(s) contain NaN or inf (first at row {bad_rows[0]}); "
                 "exclude them with mask=jnp.all(jnp.isfinite(samples), axis=-1)"
             )
-    fit = _fit_core(samples, mask)
+    fit = fit_sphere_core(samples, mask)
     if concrete and not bool(fit.ok):
         raise ValueError(
             "fit_sphere: the samples do not determine a sphere (they lie on one plane, e.g. the sensor "

@@ -13,7 +13,8 @@ import scipy.stats
 from _paths import DATA
 
 from pdrjax.filters.linalg import unpack_symmetric3
-from pdrjax.magnetics import FitResult, fit_ellipsoid, sample_errors, undistort
+from pdrjax.io import load_ipin
+from pdrjax.magnetics import FitResult, SpherePrior, fit_ellipsoid, sample_errors, undistort
 from pdrjax.magnetics import ellipsoid as ellipsoid_module
 
 FIELD_UT = 50.0
@@ -187,6 +188,91 @@ def test_tyrex_offset_agrees_with_android_hard_iron_estimate(day):
     assert np.all(np.asarray(fit.b) >= android.min(axis=0) - margin)
     assert np.all(np.asarray(fit.b) <= android.max(axis=0) + margin)
     assert np.linalg.norm(np.asarray(fit.b) - android[-1]) < 5.0  # and within 5 µT of its final value
+
+
+# ---------------------------------------------------------------------------------------------------------
+# the sphere prior (MAP fit)
+
+
+def _ipin_calibration(name):
+    recording, _ = load_ipin(DATA / "ipin2023_track3" / f"IPIN2023_T3_TrainingTrial{name}.txt.gz")
+    return np.asarray(recording.mag)[np.asarray(recording.calibration & recording.valid)]
+
+
+def test_prior_keeps_a_hand_waved_phone_calibration_physical():
+    """IPIN Trial01 rep. 3: a phone waved by hand, Android-calibrated output (hard iron removed), a field
+    that drifts near the body. The plain fit iterates to its step limit; the MAP fit converges to a
+    field on Earth's range and a corrected-magnitude spread no larger than Android's own correction."""
+    readings = _ipin_calibration("01_repetition03")
+    plain = fit_ellipsoid(readings, throw=False)
+    assert plain.result_name == "not_converged"  # the case this prior exists for
+    fit = fit_ellipsoid(readings, prior=SpherePrior())
+    assert fit.ok
+    assert 20.0 < float(fit.field) < 70.0  # Earth's field, anywhere on its surface (WMM: 22–67 µT)
+    ours = np.linalg.norm(np.asarray(fit.correct(readings)), axis=1)
+    android = np.linalg.norm(readings, axis=1)
+    assert ours.std() <= android.std()
+    assert float(fit.eigenvalue_ratio) < 1.3  # near the sphere Android's calibrated output lies on
+
+
+def test_prior_barely_moves_a_well_covered_fit():
+    """Thousands of independent samples over the whole sphere outweigh the prior: the MAP fit is within
+    a small fraction of the plain fit's standard errors, soft iron included."""
+    readings, _ = session(jr.PRNGKey(3), num=2000)
+    plain = fit_ellipsoid(readings)
+    fit = fit_ellipsoid(readings, prior=SpherePrior())
+    assert fit.ok
+    assert np.all(np.abs(np.asarray(fit.b - plain.b)) < 0.2 * np.asarray(plain.b_std))
+    assert np.all(np.abs(np.asarray(fit.A - plain.A)) < 0.2 * np.asarray(plain.A_std) + 1e-12)
+
+
+def test_a_vague_prior_gives_the_plain_fit_and_its_standard_errors():
+    readings, _ = session(jr.PRNGKey(4), num=1000)
+    plain = fit_ellipsoid(readings)
+    vague = fit_ellipsoid(readings, prior=SpherePrior(shape_std=1e6, field_log_std=1e6))
+    _assert_fits_close(vague, plain, rtol=0.05, atol=1e-6)
+
+
+def test_prior_field_pulls_only_where_the_samples_do_not_decide():
+    """A cap of directions (a quarter of the sphere) leaves the size weakly determined: the prior's
+    field decides it; with full coverage the samples do."""
+    directions = unit_directions(jr.PRNGKey(5), 4000)
+    cap = directions[directions[:, 2] > 0.5][:500]
+    readings = 40.0 * cap + 0.3 * jr.normal(jr.PRNGKey(6), cap.shape)
+    low = fit_ellipsoid(readings, prior=SpherePrior(field_uT=35.0, field_log_std=0.01, shape_std=0.01))
+    high = fit_ellipsoid(readings, prior=SpherePrior(field_uT=45.0, field_log_std=0.01, shape_std=0.01))
+    assert float(low.field) < float(high.field)
+    full = 40.0 * directions[:500] + 0.3 * jr.normal(jr.PRNGKey(6), (500, 3))
+    full_low = fit_ellipsoid(full, prior=SpherePrior(field_uT=35.0))
+    assert abs(float(full_low.field) - 40.0) < 0.5
+
+
+def test_prior_under_vmap_matches_a_loop():
+    keys = jr.split(jr.PRNGKey(7), 3)
+    readings, _ = jax.vmap(lambda k: session(k, num=300))(keys)
+    prior = SpherePrior()
+    fits = jax.vmap(lambda r: fit_ellipsoid(r, prior=prior))(readings)
+    for i in range(3):
+        _assert_fits_close(member(fits, i), fit_ellipsoid(readings[i], prior=prior), rtol=1e-7, atol=1e-9)
+
+
+@pytest.mark.parametrize(
+    ("fields", "message"),
+    [
+        ({"shape_std": 0.0}, "shape_std must be finite and positive"),
+        ({"field_log_std": -1.0}, "field_log_std must be finite and positive"),
+        ({"field_uT": -30.0}, "field_uT must be NaN or a positive"),
+    ],
+)
+def test_bad_prior_values_raise(fields, message):
+    with pytest.raises(ValueError, match=message):
+        SpherePrior(**fields)
+
+
+def test_prior_of_the_wrong_type_raises():
+    readings, _ = session(jr.PRNGKey(0), num=100)
+    with pytest.raises(TypeError, match="prior must be a SpherePrior"):
+        fit_ellipsoid(readings, prior={"shape_std": 0.1})
 
 
 # ---------------------------------------------------------------------------------------------------------
