@@ -14,3 +14,7 @@ alignment:
   gyro_bias: none
   tilt_gain: 0.1
   declination_rad: 0.06981317007977318
+# Hand-waved calibrations see a field that drifts near the body: the ellipsoid fit is held near a
+# sphere of the data's own radius (a MAP fit, pdrjax.magnetics.SpherePrior) instead of running away.
+calibration:
+  prior: sphere

@@ -97,7 +97,6 @@ class Diagnosis:
         return row
 
 
-
 def _window_rates(t: np.ndarray, heading: np.ndarray, n: int) -> np.ndarray:
     return (heading[n:] - heading[:-n]) / (t[n:] - t[:-n])
 

@@ -31,6 +31,7 @@ from pdrjax.pdr.heading import tilt_from_gravity as tilt_from_gravity
 from pdrjax.pdr.pipeline import FUSIONS as FUSIONS
 from pdrjax.pdr.pipeline import PAPER_SCHEMES as PAPER_SCHEMES
 from pdrjax.pdr.pipeline import SCHEMES as SCHEMES
+from pdrjax.pdr.pipeline import Calibration as Calibration
 from pdrjax.pdr.pipeline import PdrParams as PdrParams
 from pdrjax.pdr.pipeline import PdrResult as PdrResult
 from pdrjax.pdr.pipeline import SmoothPdrResult as SmoothPdrResult
@@ -66,6 +67,7 @@ __all__ = [
     "SCHEMES",
     "STEP_LENGTH_MODELS",
     "Alignment",
+    "Calibration",
     "Constant",
     "Disturbance",
     "DisturbanceTests",

@@ -6,7 +6,8 @@ checks and its hard and relaxed form side by side:
 
 1. `Alignment`: still phase → gyro bias (``gyro_bias``) and initial roll/pitch (mean specific force);
 2. magnetometer per scheme: ``uncalibrated`` (raw readings), ``initial`` (ellipsoid fit on the
-   calibration phase, Eq. 10), ``online`` (initial + residual-bias UKF during the walk, Eq. 11–24,
+   calibration phase, Eq. 10, `Calibration`: least squares as in the paper, or held near a sphere by a
+   prior for phones waved by hand), ``online`` (initial + residual-bias UKF during the walk, Eq. 11–24,
    `pdrjax.magnetics.ResidualBiasFilter`); ``gyro_only`` and ``mag_only`` as references;
 3. initial heading: tilt-compensated magnetic heading of the mean still-phase field (Eq. 28–30);
 4. gyro attitude by quaternion propagation (Eq. 31–32) from that initial attitude (`Alignment.align`);
@@ -39,7 +40,7 @@ from jaxtyping import Array, Bool, Float
 from pdrjax import geometry
 from pdrjax._platform import is_traced
 from pdrjax.geometry import angle_diff, wrap_angle
-from pdrjax.magnetics import NUM_PARAMETERS, EllipsoidFit, ResidualBiasFilter, fit_ellipsoid
+from pdrjax.magnetics import NUM_PARAMETERS, EllipsoidFit, ResidualBiasFilter, SpherePrior, fit_ellipsoid
 from pdrjax.pdr.fusion import Eq33, FusionInputs, GyroOnly, HeadingFusion, MagOnly, fuse_at_steps
 from pdrjax.pdr.heading import Alignment, magnetic_heading
 from pdrjax.pdr.robust_heading import Robust
@@ -51,6 +52,7 @@ from pdrjax.types import Recording
 __all__ = [
     "FUSIONS",
     "SCHEMES",
+    "Calibration",
     "PdrParams",
     "PdrResult",
     "SmoothPdrResult",
@@ -71,6 +73,30 @@ FUSIONS: dict[str, type[HeadingFusion]] = {f.name: f for f in (Eq33, Robust)}
 _SCHEME_FUSION = {"gyro_only": GyroOnly(), "mag_only": MagOnly()}
 
 
+class Calibration(eqx.Module):
+    """The initial calibration stage: the ellipsoid fit (Eq. 10) of the recording's calibration phase.
+
+    Attributes:
+        prior: None (default, the paper's least-squares fit), or a `pdrjax.magnetics.SpherePrior` for the
+            maximum a posteriori fit that stays physical on calibrations waved by hand (a field that
+            drifts near the body, partial coverage: the phone preset).
+    """
+
+    prior: SpherePrior | None = None
+
+    def __check_init__(self):
+        if self.prior is not None and not isinstance(self.prior, SpherePrior):
+            raise TypeError(f"Calibration: prior must be a SpherePrior or None, got {self.prior!r}")
+
+    def fit(self, recording: Recording, max_samples: int = 4096) -> EllipsoidFit:
+        """The fit of the calibration phase, at most ``max_samples`` of it (`calibration_samples`;
+        static); never raises: check ``ok``."""
+        samples, sample_mask = calibration_samples(
+            recording.mag, recording.calibration & recording.valid, max_samples
+        )
+        return fit_ellipsoid(samples, mask=sample_mask, prior=self.prior, throw=False)
+
+
 class PdrParams(eqx.Module):
     """Every parameter and strategy of the pipeline: one stage Module each (all numbers traced).
 
@@ -80,6 +106,7 @@ class PdrParams(eqx.Module):
         fusion: a `HeadingFusion` strategy (default `Eq33`: α, β, λ; or `Robust`).
         bias_filter: `pdrjax.magnetics.ResidualBiasFilter` (the online scheme's UKF noises).
         alignment: `Alignment` (gyro-bias source, tilt gain, declination).
+        calibration: `Calibration` (the initial calibration's fit: plain or with a prior).
 
     A parameter is named by its path, e.g. ``"fusion.alpha"`` or ``"length.tau"``, in sweeps, fits and
     results tables (`pdrjax.params.set_paths`).
@@ -90,6 +117,7 @@ class PdrParams(eqx.Module):
     fusion: HeadingFusion = eqx.field(default_factory=Eq33)
     bias_filter: ResidualBiasFilter = eqx.field(default_factory=ResidualBiasFilter)
     alignment: Alignment = eqx.field(default_factory=Alignment)
+    calibration: Calibration = eqx.field(default_factory=Calibration)
 
     def __check_init__(self):
         for name, kind in (
@@ -98,6 +126,7 @@ class PdrParams(eqx.Module):
             ("fusion", HeadingFusion),
             ("bias_filter", ResidualBiasFilter),
             ("alignment", Alignment),
+            ("calibration", Calibration),
         ):
             if not isinstance(getattr(self, name), kind):
                 raise TypeError(f"PdrParams: {name} must be a {kind.__name__}, got {getattr(self, name)!r}")
@@ -212,14 +241,14 @@ def calibration_samples(
     return mag[index], used & mask[index]
 
 
-def fit_calibration(recording: Recording, max_calibration_samples: int = 4096) -> EllipsoidFit:
+def fit_calibration(
+    recording: Recording, max_calibration_samples: int = 4096, calibration: Calibration | None = None
+) -> EllipsoidFit:
     """The ellipsoid fit of the recording's calibration phase, as the schemes use it (never raises;
-    check ``ok``). Compute it once and pass it as ``fit=`` when the pipeline runs many times on the
-    same recording, e.g. while fitting `PdrParams`: the fit does not depend on them."""
-    samples, sample_mask = calibration_samples(
-        recording.mag, recording.calibration & recording.valid, max_calibration_samples
-    )
-    return fit_ellipsoid(samples, mask=sample_mask, throw=False)
+    check ``ok``): ``calibration.fit`` (default `Calibration()`, the paper's; pass ``params.calibration``
+    for a pipeline's own). Compute it once and pass it as ``fit=`` when the pipeline runs many times on
+    the same recording, e.g. while fitting `PdrParams`: the fit does not depend on the other stages."""
+    return (Calibration() if calibration is None else calibration).fit(recording, max_calibration_samples)
 
 
 def _prepare(
@@ -239,7 +268,7 @@ def _prepare(
     still, walk = recording.still & recording.valid, recording.walk & recording.valid
     first_walk = jnp.argmax(walk)
 
-    fit = fit_calibration(recording, max_samples) if fit is None else fit
+    fit = fit_calibration(recording, max_samples, params.calibration) if fit is None else fit
     # Without a usable fit the mean magnitude stands in (the result is flagged by fit.ok anyway).
     mean_strength = jnp.mean(jnp.linalg.norm(recording.mag, axis=-1))
     reference_field = jnp.where(fit.ok & (scheme != "uncalibrated"), fit.field, mean_strength)
@@ -318,7 +347,7 @@ def run_schemes(
     unknown = [s for s in schemes if s not in SCHEMES]
     if unknown:
         raise ValueError(f"run_schemes: schemes must be among {SCHEMES}, got {unknown}")
-    fit = fit_calibration(recording, max_calibration_samples)
+    fit = fit_calibration(recording, max_calibration_samples, params.calibration)
     return {
         scheme: _run_prepared(
             recording, params, _prepare(recording, params, scheme, max_calibration_samples, fit), max_steps

@@ -29,13 +29,14 @@ from dataclasses import dataclass, field
 import equinox as eqx
 import jax.numpy as jnp
 
-from pdrjax.magnetics import ErrorRanges, ResidualBiasFilter
+from pdrjax.magnetics import ErrorRanges, ResidualBiasFilter, SpherePrior
 from pdrjax.pdr import (
     FUSIONS,
     GYRO_BIAS_SOURCES,
     SCHEMES,
     STEP_LENGTH_MODELS,
     Alignment,
+    Calibration,
     Eq33,
     PdrParams,
     Power,
@@ -190,6 +191,20 @@ class AlignmentConfig:
     fallback_s: float = _default(Alignment, "fallback_s")
 
 
+CALIBRATION_PRIORS = ("none", "sphere")
+"""``pdr.calibration.prior``: the paper's plain fit, or a `SpherePrior`."""
+
+
+@dataclass
+class CalibrationConfig:
+    """`Calibration`: ``prior`` is ``none`` (the paper's least-squares ellipsoid) or ``sphere`` (a
+    `SpherePrior` with these standard deviations; its field is the data's sphere radius)."""
+
+    prior: str = "none"
+    shape_std: float = _default(SpherePrior, "shape_std")
+    field_log_std: float = _default(SpherePrior, "field_log_std")
+
+
 @dataclass
 class PdrConfig:
     """The `PdrParams` tree (see the module docstring)."""
@@ -199,6 +214,7 @@ class PdrConfig:
     fusion: FusionConfig = field(default_factory=FusionConfig)
     bias_filter: BiasFilterConfig = field(default_factory=BiasFilterConfig)
     alignment: AlignmentConfig = field(default_factory=AlignmentConfig)
+    calibration: CalibrationConfig = field(default_factory=CalibrationConfig)
 
 
 # --------------------------------------------------------------------------------------- data, study
@@ -308,6 +324,7 @@ def validate(config: Config) -> None:
     _one_of(pdr.length.model, STEP_LENGTH_MODELS, "pdr.length.model")
     _one_of(pdr.fusion.rule, FUSIONS, "pdr.fusion.rule")
     _one_of(pdr.alignment.gyro_bias, GYRO_BIAS_SOURCES, "pdr.alignment.gyro_bias")
+    _one_of(pdr.calibration.prior, CALIBRATION_PRIORS, "pdr.calibration.prior")
 
 
 def build_params(pdr: PdrConfig, *, default_declination_rad: float = 0.0) -> PdrParams:
@@ -324,6 +341,11 @@ def build_params(pdr: PdrConfig, *, default_declination_rad: float = 0.0) -> Pdr
     alignment = dataclasses.asdict(pdr.alignment)
     declination = alignment.pop("declination_rad")
     gyro_bias = GYRO_BIAS_SOURCES[alignment.pop("gyro_bias")]()
+    calibration = pdr.calibration
+    _one_of(calibration.prior, CALIBRATION_PRIORS, "pdr.calibration.prior")
+    prior = None
+    if calibration.prior == "sphere":
+        prior = SpherePrior(shape_std=calibration.shape_std, field_log_std=calibration.field_log_std)
     return PdrParams(
         steps=StepDetection(**dataclasses.asdict(pdr.steps)),
         length=length_cls(**length_fields),
@@ -334,6 +356,7 @@ def build_params(pdr: PdrConfig, *, default_declination_rad: float = 0.0) -> Pdr
             declination_rad=default_declination_rad if declination is None else declination,
             **alignment,
         ),
+        calibration=Calibration(prior=prior),
     )
 
 

@@ -54,7 +54,7 @@ def _rmse_deg(heading, truth_heading, mask) -> float:
 def one_walk(scenario: Scenario, params: PdrParams, seed: int, truth_deg: float) -> dict:
     """One simulated walk scored (module docstring); ``params.fusion`` must be a `Robust`."""
     recording, truth = simulate(scenario, key=jax.random.PRNGKey(seed))
-    fit = fit_calibration(recording)
+    fit = fit_calibration(recording, calibration=params.calibration)
     robust = robust_heading(
         recording, fit, fusion=params.fusion, alignment=params.alignment, bias_filter=params.bias_filter
     )

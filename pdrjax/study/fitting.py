@@ -158,7 +158,7 @@ def fit_pdr_params(
 
     # The calibration fits do not depend on the parameters: fitted once, outside the differentiated
     # residual (differentiating through the inner Levenberg–Marquardt would only cost compile time).
-    fits = eqx.filter_jit(jax.vmap(fit_calibration))(recordings)
+    fits = eqx.filter_jit(jax.vmap(lambda r: fit_calibration(r, calibration=params.calibration)))(recordings)
     data = (recordings, fits, distance, end)
     fraction = (start - lo) / (hi - lo)
     z0 = jnp.log(fraction) - jnp.log1p(-fraction)
