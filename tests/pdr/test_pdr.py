@@ -7,8 +7,9 @@ import pytest
 from _motion import short_session
 
 from pdrjax import geometry
-from pdrjax.magnetics import ErrorRanges
+from pdrjax.magnetics import ErrorRanges, SpherePrior
 from pdrjax.pdr import (
+    Calibration,
     Eq33,
     Kim,
     PdrParams,
@@ -17,6 +18,7 @@ from pdrjax.pdr import (
     closed_loop_error_percent,
     dead_reckon,
     detect_steps,
+    fit_calibration,
     fuse_at_steps,
     gyro_attitude,
     magnetic_heading,
@@ -180,6 +182,17 @@ def test_run_vmaps_over_walks():
     for i, walk in enumerate(walks):
         single = run(walk, scheme="online").closed_loop_percent
         np.testing.assert_allclose(batched[i], single, rtol=1e-9)
+
+
+def test_the_calibration_stage_chooses_the_fit_the_schemes_use():
+    recording, _ = simulate(short_session(), key=jr.PRNGKey(5))
+    calibration = Calibration(prior=SpherePrior(shape_std=0.01))  # narrow: visibly rounder than the plain fit
+    result = run(recording, PdrParams(calibration=calibration), scheme="initial")
+    expected = fit_calibration(recording, calibration=calibration)
+    np.testing.assert_allclose(result.fit.A, expected.A, rtol=1e-10)
+    assert float(result.fit.eigenvalue_ratio) < float(fit_calibration(recording).eigenvalue_ratio)
+    with pytest.raises(TypeError, match="Calibration: prior must be a SpherePrior or None"):
+        Calibration(prior="sphere")
 
 
 def test_unknown_scheme_raises():

@@ -87,6 +87,8 @@ def test_impossible_values_raise_clear_errors():
         compose(["sim.sensors.preset=XYZ"])
     with pytest.raises(ValueError, match=r"pdr\.length\.model must be one of"):
         compose(["pdr.length.model=weinberg"])
+    with pytest.raises(ValueError, match=r"pdr\.calibration\.prior must be one of"):
+        compose(["pdr.calibration.prior=ellipsoid"])
     # Values are checked by the library Module they feed, which names itself and the field.
     with pytest.raises(ValueError, match="Eq33: alpha must be ≥ 0"):
         build(compose(["pdr.fusion.alpha=-1"]))

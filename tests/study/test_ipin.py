@@ -8,6 +8,9 @@ import pandas as pd
 import pytest
 from _paths import DATA
 
+from pdrjax.io import load_ipin
+from pdrjax.magnetics import SpherePrior
+from pdrjax.pdr import fit_calibration
 from pdrjax.study import compose
 from pdrjax.study.ipin import interleave_by_route, ipin_eval_task, ipin_fit_task, ipin_params, route_of
 
@@ -32,6 +35,20 @@ def test_params_from_the_phone_preset_a_fit_and_overrides(tmp_path):
     assert float(params.length.tau) == 0.5 and float(params.fusion.alpha) == 0.7
     assert float(params.fusion.beta) == pytest.approx(0.3)
     assert float(params.steps.threshold_mps2) == pytest.approx(0.6)  # configs/pdr/phone.yaml
+    # configs/pdr/phone.yaml: the sphere prior with the library's widths; the paper preset has none.
+    prior = params.calibration.prior
+    assert isinstance(prior, SpherePrior)
+    assert float(prior.shape_std) == pytest.approx(0.1) and float(prior.field_log_std) == pytest.approx(0.25)
+    assert ipin_params(compose([*ONE_LOG, "pdr=paper"])).calibration.prior is None
+    narrow = ipin_params(compose([*ONE_LOG, "pdr.calibration.shape_std=0.02"])).calibration.prior
+    assert float(narrow.shape_std) == pytest.approx(0.02)
+
+
+def test_the_phone_preset_calibrates_a_log_whose_plain_fit_does_not_converge():
+    recording, _ = load_ipin(DATA / "ipin2023_track3" / "IPIN2023_T3_TrainingTrial01_repetition03.txt.gz")
+    assert not bool(fit_calibration(recording).ok)  # the paper's plain fit (its own test shows why)
+    fit = fit_calibration(recording, calibration=ipin_params(compose(ONE_LOG)).calibration)
+    assert bool(fit.ok) and 20.0 < float(fit.field) < 70.0
 
 
 def test_the_data_path_is_required_and_checked(tmp_path):
