@@ -254,7 +254,7 @@ def _prior_rows(params: Array, log_scale: Array, log_field: Array, shape_weight:
     entries = params[3:]
     trace = entries[0] + entries[1] + entries[2]
     mean_gain = jnp.where(jnp.abs(trace) > 0, trace / 3.0, 1.0)
-    deviation = entries / mean_gain - jnp.asarray([1.0, 1.0, 1.0, 0.0, 0.0, 0.0], params.dtype)
+    deviation = entries / mean_gain - pack_symmetric3(jnp.eye(3, dtype=params.dtype))
     deviation = deviation * jnp.asarray(
         [1.0, 1.0, 1.0, math.sqrt(2.0), math.sqrt(2.0), math.sqrt(2.0)], params.dtype
     )
@@ -390,7 +390,7 @@ def _prior_arguments(
     size_weight = noise * jnp.sqrt(inflation) / prior.field_log_std.astype(dtype)
     centre = jnp.where(sphere.ok, (sphere.center_uT - mean) / scale, jnp.zeros(3, dtype))
     radius = jnp.where(sphere.ok, sphere.radius_uT, scale) / scale
-    start = jnp.concatenate([centre, jnp.asarray([1.0, 1.0, 1.0, 0.0, 0.0, 0.0], dtype) / radius])
+    start = jnp.concatenate([centre, pack_symmetric3(jnp.eye(3, dtype=dtype)) / radius])
     return (jnp.log(scale), jnp.log(field), shape_weight, size_weight), noise, start
 
 
