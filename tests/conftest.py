@@ -1,5 +1,5 @@
 """Test-wide settings: float64 and strict rank/dtype promotion, so that silent broadcasting or an
-accidental float32/float64 mix fails loudly in tests; unoptimised machine code, so that programs compile
+accidental float32/float64 mix fails loudly in tests; cheaper machine code, so that programs compile
 faster; and one persistent XLA cache per test run.
 
 The cache is a fresh temporary folder passed through the environment (so `make test`'s worker processes
@@ -18,12 +18,19 @@ if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
     os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="pdrjax-test-xla-cache-")
     atexit.register(shutil.rmtree, os.environ["JAX_COMPILATION_CACHE_DIR"], ignore_errors=True)
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.1")
-# Unoptimised machine code (LLVM -O0; XLA's own graph passes still run, and the arithmetic is the same
-# IEEE arithmetic) compiles about twice as fast, and compiling, not running, is most of this suite's
-# time (measured on tests/sim/test_sim.py and tests/pdr/test_steps.py: 213 s at the default level, 101 s
-# at 0). Set before JAX starts; the subprocesses the tests start inherit it.
-if "--xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} --xla_backend_optimization_level=0".strip()
+# Compiling, not running, is most of this suite's time, so the tests ask XLA for cheaper machine code:
+# LLVM at -O0 (XLA's own graph passes still run, and the arithmetic is the same IEEE arithmetic) and the
+# legacy elemental emitter for fused loops instead of the MLIR fusion emitters, which build and lower an
+# MLIR module per fusion. Measured on tests/sim/test_sim.py and tests/pdr/test_steps.py, same machine,
+# back to back: 213 s at the defaults, 107 s at -O0, 72 s (91 s of CPU instead of 151 s) with both. Set
+# before JAX starts; the subprocesses the tests start inherit them. The library itself keeps XLA's
+# defaults.
+_TEST_XLA_FLAGS = ("--xla_backend_optimization_level=0", "--xla_cpu_use_fusion_emitters=false")
+_flags = os.environ.get("XLA_FLAGS", "")
+for _flag in _TEST_XLA_FLAGS:
+    if _flag.split("=")[0] not in _flags:
+        _flags = f"{_flags} {_flag}".strip()
+os.environ["XLA_FLAGS"] = _flags
 
 import jax
 import pytest
