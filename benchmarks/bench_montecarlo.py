@@ -216,8 +216,8 @@ def throughput_mode() -> None:
                 ours = run_numpy(rec, scheme, max_steps=scenario.max_steps)
                 numpy_s[scheme] += time.perf_counter() - start
                 out = outputs[scheme]
-                steps = int(np.sum(out["mask"][0, w]))
-                end = np.asarray(out["positions_m"][0, w, steps - 1], np.float64)
+                steps = int(np.sum(out.steps.mask[0, w]))
+                end = np.asarray(out.positions_m[0, w, steps - 1], np.float64)
                 distance = float(np.sum(ours["lengths_m"]))
                 gap = float(np.linalg.norm(ours["positions_m"][-1] - end))
                 numpy_rows.append((w, scheme, ours["num_steps"], steps, gap, 100.0 * gap / distance))
