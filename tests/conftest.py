@@ -25,12 +25,15 @@ os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.1")
 # back to back: 213 s at the defaults, 107 s at -O0, 72 s (91 s of CPU instead of 151 s) with both. Set
 # before JAX starts; the subprocesses the tests start inherit them. The library itself keeps XLA's
 # defaults.
-_TEST_XLA_FLAGS = ("--xla_backend_optimization_level=0", "--xla_cpu_use_fusion_emitters=false")
-_flags = os.environ.get("XLA_FLAGS", "")
-for _flag in _TEST_XLA_FLAGS:
-    if _flag.split("=")[0] not in _flags:
-        _flags = f"{_flags} {_flag}".strip()
-os.environ["XLA_FLAGS"] = _flags
+# A flag the caller already set (to any value) is left as it is.
+os.environ["XLA_FLAGS"] = " ".join(
+    [os.environ.get("XLA_FLAGS", "")]
+    + [
+        flag
+        for flag in ("--xla_backend_optimization_level=0", "--xla_cpu_use_fusion_emitters=false")
+        if flag.split("=")[0] not in os.environ.get("XLA_FLAGS", "")
+    ]
+).strip()
 
 import jax
 import pytest
