@@ -313,7 +313,7 @@ def _physical(params: Array, mean: Array, scale: Array, reference_field: Array, 
     if has_reference:
         field = reference_field
     else:
-        field = jnp.cbrt(jnp.linalg.det(unit_A)) ** -1  # makes det(A) = 1
+        field = jnp.cbrt(_determinant(params[3:]) / scale**3) ** -1  # makes det(A) = 1
     return jnp.concatenate([b, pack_symmetric3(unit_A * field), field[None]])
 
 
@@ -381,10 +381,10 @@ def _prior_arguments(
     usable = sphere.ok & (sphere.rms_uT > 0)
     noise = jnp.where(usable, sphere.rms_uT / jnp.where(usable, sphere.radius_uT, 1.0), 0.05)
     noise = jnp.maximum(noise, jnp.sqrt(jnp.finfo(dtype).eps))
+    # An explicit prior field wins; NaN falls back to the reference field, else to the sphere's radius.
+    fallback = reference_field if has_reference else jnp.where(sphere.ok, sphere.radius_uT, scale)
     given = prior.field_uT.astype(dtype)
-    field = jnp.where(jnp.isnan(given), jnp.where(sphere.ok, sphere.radius_uT, scale), given)
-    if has_reference:
-        field = reference_field
+    field = jnp.where(jnp.isnan(given), fallback, given)
     field = jnp.where(jnp.isfinite(field) & (field > 0), field, scale)
     shape_weight = noise * jnp.sqrt(inflation) / prior.shape_std.astype(dtype)
     size_weight = noise * jnp.sqrt(inflation) / prior.field_log_std.astype(dtype)

@@ -23,8 +23,9 @@ import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 
+from pdrjax.magnetics import EllipsoidFit
 from pdrjax.params import get_path, set_paths
-from pdrjax.pdr import PdrParams, fit_calibration, run, run_smooth
+from pdrjax.pdr import Calibration, PdrParams, fit_calibration, run, run_smooth
 from pdrjax.types import Recording
 
 __all__ = [
@@ -79,6 +80,12 @@ class ParameterFit:
 
 def _set_params(params: PdrParams, names: Sequence[str], values) -> PdrParams:
     return set_paths(params, {n: values[i] for i, n in enumerate(names)})
+
+
+@eqx.filter_jit
+def _calibration_fits(recordings: Recording, calibration: Calibration) -> EllipsoidFit:
+    """Each recording's calibration fit (module level, so repeated fits of one batch shape compile once)."""
+    return jax.vmap(lambda recording: fit_calibration(recording, calibration=calibration))(recordings)
 
 
 def fit_pdr_params(
@@ -158,7 +165,7 @@ def fit_pdr_params(
 
     # The calibration fits do not depend on the parameters: fitted once, outside the differentiated
     # residual (differentiating through the inner Levenberg–Marquardt would only cost compile time).
-    fits = eqx.filter_jit(jax.vmap(lambda r: fit_calibration(r, calibration=params.calibration)))(recordings)
+    fits = _calibration_fits(recordings, params.calibration)
     data = (recordings, fits, distance, end)
     fraction = (start - lo) / (hi - lo)
     z0 = jnp.log(fraction) - jnp.log1p(-fraction)

@@ -242,6 +242,14 @@ def test_prior_field_pulls_only_where_the_samples_do_not_decide():
     low = fit_ellipsoid(readings, prior=SpherePrior(field_uT=35.0, field_log_std=0.01, shape_std=0.01))
     high = fit_ellipsoid(readings, prior=SpherePrior(field_uT=45.0, field_log_std=0.01, shape_std=0.01))
     assert float(low.field) < float(high.field)
+    # An explicit prior field still decides with a reference field given (which then only sets the
+    # gauge, |A (B̂ − b)| = reference): the fitted raw radius is reference / cbrt(det A).
+    strict = dict(field_log_std=0.01, shape_std=0.01)
+    radii = [
+        50.0 / np.cbrt(np.linalg.det(fit_ellipsoid(readings, reference_field=50.0, prior=prior).A))
+        for prior in (SpherePrior(field_uT=35.0, **strict), SpherePrior(field_uT=45.0, **strict))
+    ]
+    np.testing.assert_allclose(radii, [float(low.field), float(high.field)], rtol=1e-6)
     full = 40.0 * directions[:500] + 0.3 * jr.normal(jr.PRNGKey(6), (500, 3))
     full_low = fit_ellipsoid(full, prior=SpherePrior(field_uT=35.0))
     assert abs(float(full_low.field) - 40.0) < 0.5
