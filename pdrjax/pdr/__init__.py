@@ -3,7 +3,7 @@
 `run` is the exact pipeline (evaluate with it), `run_smooth` its relaxed form (fit with it); both take
 one `PdrParams` tree of stage Modules: `StepDetection`, a `StepLength` (`Power`, `Kim`, `Constant`), a
 `HeadingFusion` (`Eq33`, `Robust`), `pdrjax.magnetics.ResidualBiasFilter` and `Alignment` (with a
-`GyroBiasSource`: `StillPhaseMean`, `FactoryCalibrated`). Beyond the paper: `detect_disturbance`
+`GyroBiasSource`: `StillPhaseMean`, `FactoryCalibrated`, `StillPhaseVectors`). Beyond the paper: `detect_disturbance`
 (per-sample magnetic disturbance tests with reasons) and `robust_heading` / `heading_filter` (a heading
 that survives them), in the pipeline as ``PdrParams(fusion=Robust())``.
 """
@@ -25,6 +25,7 @@ from pdrjax.pdr.heading import Alignment as Alignment
 from pdrjax.pdr.heading import FactoryCalibrated as FactoryCalibrated
 from pdrjax.pdr.heading import GyroBiasSource as GyroBiasSource
 from pdrjax.pdr.heading import StillPhaseMean as StillPhaseMean
+from pdrjax.pdr.heading import StillPhaseVectors as StillPhaseVectors
 from pdrjax.pdr.heading import gyro_attitude as gyro_attitude
 from pdrjax.pdr.heading import magnetic_heading as magnetic_heading
 from pdrjax.pdr.heading import tilt_from_gravity as tilt_from_gravity
@@ -91,6 +92,7 @@ __all__ = [
     "StepLength",
     "Steps",
     "StillPhaseMean",
+    "StillPhaseVectors",
     "butter2_lowpass",
     "calibration_samples",
     "closed_loop_error_percent",

@@ -27,6 +27,7 @@ __all__ = [
     "FactoryCalibrated",
     "GyroBiasSource",
     "StillPhaseMean",
+    "StillPhaseVectors",
     "gyro_attitude",
     "initial_attitude",
     "magnetic_heading",
@@ -126,8 +127,18 @@ class GyroBiasSource(eqx.Module):
     name: ClassVar[str]
 
     @abc.abstractmethod
-    def estimate(self, gyr: Float[Array, "T 3"], still: Bool[Array, " T"]) -> Float[Array, "3"]:
-        """The bias, rad/s, from the rates and the still samples before the walk (possibly none)."""
+    def estimate(
+        self,
+        gyr: Float[Array, "T 3"],
+        still: Bool[Array, " T"],
+        *,
+        acc: Float[Array, "T 3"],
+        field_body: Float[Array, "T 3"],
+        fs: Float[ArrayLike, ""],
+    ) -> Float[Array, "3"]:
+        """The bias, rad/s, from the rates and the still samples before the walk (possibly none); the
+        specific force and the (calibrated) field of the same samples, and the rate, for the sources
+        that use them."""
 
 
 class StillPhaseMean(GyroBiasSource):
@@ -136,7 +147,7 @@ class StillPhaseMean(GyroBiasSource):
 
     name: ClassVar[str] = "still"
 
-    def estimate(self, gyr, still):
+    def estimate(self, gyr, still, **_):
         return jnp.where(jnp.sum(still) >= 2, masked_mean(gyr, still), 0.0)
 
 
@@ -147,11 +158,81 @@ class FactoryCalibrated(GyroBiasSource):
 
     name: ClassVar[str] = "none"
 
-    def estimate(self, gyr, still):
+    def estimate(self, gyr, still, **_):
         return jnp.zeros(gyr.shape[-1:], gyr.dtype)
 
 
-GYRO_BIAS_SOURCES: dict[str, type[GyroBiasSource]] = {c.name: c for c in (StillPhaseMean, FactoryCalibrated)}
+def _window_sums(x: Array, start: Int[Array, " T"], stop: Int[Array, " T"]) -> Array:
+    """``Σ x[start_k : stop_k]`` for every k (indices clipped to the series), by one cumulative sum."""
+    num = x.shape[0]
+    total = jnp.concatenate([jnp.zeros_like(x[:1]), jnp.cumsum(x, axis=0)])
+    return total[jnp.clip(stop, 0, num)] - total[jnp.clip(start, 0, num)]
+
+
+class StillPhaseVectors(GyroBiasSource):
+    """The bias that makes the gyro's rotation over the still phase match the rotation of the two
+    vectors measured there: gravity (the specific force) and the calibrated magnetic field.
+
+    A hand-held phone's "still" phase is a hand that slowly turns, so its mean rate is that turn plus
+    the bias (`StillPhaseMean` takes both for bias). At one place both vectors are fixed in the world
+    frame, so their change in the body frame is the true rotation, whatever the field's strength or
+    direction there (a disturbed field serves as long as it does not change). A world-fixed unit vector
+    seen in the body frame obeys ``dv/dt = −(ω − b) × v``; over a window of ``window_s`` from sample s,
+
+        ``y = v̄(s + W) − v̄(s) + Σ_k ω_k × v_k Δt  =  b × Σ_k v_k Δt``
+
+    (``v̄`` averaged over ``endpoint_s`` around each end, against the noise of one sample), linear in
+    ``b``. The bias is the least-squares solution over every window that lies inside the still phase,
+    for both vectors: gravity makes the rotation about the field observable, the field the rotation
+    about the vertical, i.e. the heading's. Windows of a few seconds: long enough that the bias turns
+    the vectors measurably (0.2°/s over 5 s is 1°), short enough that the gyro's own noise stays small,
+    and much longer than the magnetometer's filter lag, which a slow turn makes harmless. Zero when no
+    window fits in the still phase.
+
+    The field must be calibrated (hard iron removed: ``ω × v`` of an offset field is not its change);
+    the pipeline passes the scheme's field, the calibrated one for ``initial`` and ``online``.
+    """
+
+    window_s: Float[Array, ""] = number(5.0)
+    endpoint_s: Float[Array, ""] = number(0.5)
+    name: ClassVar[str] = "still_vectors"
+
+    def __check_init__(self):
+        require(self, "endpoint_s", lambda v: v >= 0, "≥ 0 s")
+        require(self, "window_s", lambda v: v > 0, "positive (s)")
+
+    def estimate(self, gyr, still, *, acc, field_body, fs):
+        dtype = gyr.dtype
+        index = jnp.arange(gyr.shape[0])
+        fs = jnp.asarray(fs, dtype)
+        width = jnp.maximum(jnp.round(self.window_s * fs), 1).astype(index.dtype)
+        half = jnp.maximum(jnp.round(0.5 * self.endpoint_s * fs), 0).astype(index.dtype)
+        first, last = index - half, index + width + half + 1  # the samples a window reads
+        inside = (first >= 0) & (last <= gyr.shape[0])
+        inside = inside & (_window_sums(still.astype(index.dtype), first, last) == last - first)
+        weight = inside.astype(dtype)[:, None]
+        normal, rhs = jnp.zeros((3, 3), dtype), jnp.zeros(3, dtype)
+        for vector in (acc, field_body):
+            norm = jnp.linalg.norm(vector, axis=-1, keepdims=True)
+            unit = vector / jnp.where(norm > 0, norm, 1.0)
+            ends = (2 * half + 1).astype(dtype)
+            change = (
+                _window_sums(unit, index + width - half, index + width + half + 1)
+                - _window_sums(unit, index - half, index + half + 1)
+            ) / ends
+            y = change + _window_sums(jnp.cross(gyr, unit), index, index + width) / fs
+            m = _window_sums(unit, index, index + width) / fs * weight
+            # Normal equations of y = −[m]× b: Σ (|m|² I − m mᵀ) b = Σ m × y.
+            normal = normal + jnp.sum(m * m) * jnp.eye(3, dtype=dtype) - m.T @ m
+            rhs = rhs + jnp.sum(jnp.cross(m, y), axis=0)
+        # A vanishing ridge: zero bias when no window fits (and along a direction nothing observes).
+        ridge = 1e-9 * (jnp.trace(normal) + 1.0) * jnp.eye(3, dtype=dtype)
+        return jnp.linalg.solve(normal + ridge, rhs)
+
+
+GYRO_BIAS_SOURCES: dict[str, type[GyroBiasSource]] = {
+    c.name: c for c in (StillPhaseMean, FactoryCalibrated, StillPhaseVectors)
+}
 """The sources by name (configuration: ``pdr.alignment.gyro_bias``)."""
 
 
@@ -211,7 +292,7 @@ class Alignment(eqx.Module):
             initial,
             gyr,
             1.0 / fs,
-            self.gyro_bias.estimate(gyr, still),
+            self.gyro_bias.estimate(gyr, still, acc=acc, field_body=field_body, fs=fs),
             start_index=start,
             acc=acc,
             tilt_gain=self.tilt_gain,

@@ -181,7 +181,8 @@ class BiasFilterConfig:
 
 @dataclass
 class AlignmentConfig:
-    """`Alignment` fields; ``gyro_bias`` names a `GYRO_BIAS_SOURCES` entry (``still`` or ``none``).
+    """`Alignment` fields; ``gyro_bias`` names a `GYRO_BIAS_SOURCES` entry (``still``, ``none`` or
+    ``still_vectors``).
     ``declination_rad`` None: in simulation the simulated site's (`Scenario.field_declination_rad`), as a
     user would enter the local value; on recordings 0 (a data set's preset gives its site's)."""
 

@@ -15,6 +15,8 @@ from pdrjax.pdr import (
     PdrParams,
     Power,
     StepDetection,
+    StillPhaseMean,
+    StillPhaseVectors,
     closed_loop_error_percent,
     dead_reckon,
     detect_steps,
@@ -96,6 +98,48 @@ def test_tilt_correction_pulls_roll_and_pitch_to_gravity():
     # A zero gain is exactly the plain propagation.
     zero_gain = gyro_attitude(wrong_start, gyr, 0.01, jnp.zeros(3), acc=acc, tilt_gain=0.0)
     np.testing.assert_allclose(zero_gain, plain, atol=1e-15)
+
+
+def _turning_hand(bias, seconds=30.0, fs=50.0, seed=0):
+    """A phone held in a hand that slowly turns (rates of 0.02–0.05 rad/s about every axis), with a
+    gyro ``bias`` and white noise on all three sensors: (gyr, acc, field) in the body frame."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(int(seconds * fs)) / fs
+    omega = np.stack(
+        [0.05 * np.sin(0.3 * t), 0.03 * np.cos(0.2 * t + 1.0), 0.02 + 0.02 * np.sin(0.1 * t)], -1
+    )
+    truth = geometry.quat_from_euler(0.3, -0.4, 1.0)
+    attitudes = []
+    for w in omega:
+        attitudes.append(truth)
+        truth = geometry.quat_propagate(truth, jnp.asarray(w), 1.0 / fs)
+    to_body = geometry.quat_conjugate(jnp.stack(attitudes))
+    acc = geometry.quat_rotate(to_body, jnp.array([0.0, 0.0, G])) + 0.05 * rng.standard_normal((t.size, 3))
+    field = geometry.quat_rotate(to_body, jnp.array([0.0, 20.0, -40.0])) + 0.5 * rng.standard_normal(
+        (t.size, 3)
+    )
+    gyr = jnp.asarray(omega + bias + 0.005 * rng.standard_normal((t.size, 3)))
+    return gyr, acc, field, fs
+
+
+def test_still_phase_vectors_separate_the_bias_from_a_turning_hand():
+    bias = np.deg2rad(np.array([-0.4, -0.3, 0.15]))  # what the IPIN development phones show
+    gyr, acc, field, fs = _turning_hand(bias)
+    still = jnp.ones(gyr.shape[0], bool)
+    kwargs = {"acc": acc, "field_body": field, "fs": fs}
+    estimate = StillPhaseVectors().estimate(gyr, still, **kwargs)
+    # The turn is 1–3°/s; the bias comes out to 0.02°/s on every axis, the mean rate is off by the turn.
+    np.testing.assert_allclose(np.rad2deg(estimate), np.rad2deg(bias), atol=0.02)
+    mean_error = np.abs(np.rad2deg(StillPhaseMean().estimate(gyr, still, **kwargs) - bias))
+    assert mean_error.max() > 1.0
+    # Without a still phase, or with one shorter than a window, the bias is zero (as trusted).
+    for short in (jnp.zeros_like(still), jnp.arange(still.shape[0]) < int(4 * fs)):
+        np.testing.assert_array_equal(StillPhaseVectors().estimate(gyr, short, **kwargs), jnp.zeros(3))
+    # The window length may be traced (one compiled program for any value); 2 s windows agree too.
+    two_seconds = jax.jit(lambda w: StillPhaseVectors(window_s=w).estimate(gyr, still, **kwargs))(2.0)
+    np.testing.assert_allclose(np.rad2deg(two_seconds), np.rad2deg(bias), atol=0.02)
+    with pytest.raises(ValueError, match=r"StillPhaseVectors: window_s must be positive"):
+        StillPhaseVectors(window_s=0.0)
 
 
 def fuse_heading(gyro, mag, mask, heading0, gyro0, mag0, **parameters):
