@@ -1,5 +1,7 @@
-# A hand-held phone (the IPIN 2023 Track 3 logs): the gyroscope is trusted as delivered (the driver
-# removes its bias; the "still" phase is a hand that slowly turns), gravity-aided tilt correction, the
+# A hand-held phone (the IPIN 2023 Track 3 logs): the gyro bias from the still phase by matching the
+# gyro's rotation to that of gravity and the calibrated field (pdrjax.pdr.StillPhaseVectors: the "still"
+# phase is a hand that slowly turns, so its mean rate is not the bias; the driver's calibrated gyroscope
+# still carries up to 0.5 deg/s per axis on these phones), gravity-aided tilt correction, the
 # declination of the IPIN 2023 site (Nuremberg, 49.46 N, 11.11 E: ≈ +4° in 2023, WMM2020 = 0.0698 rad),
 # a step threshold of 0.6 m/s² and Weinberg's p = 1/4 as in the IPIN reference measurement (a hand-held
 # phone sees more acceleration noise than a waist-worn sensor: +0.2 m/s² counts 5–15 % extra steps on
@@ -11,7 +13,7 @@ length:
   tau: 0.45
   exponent: 0.25
 alignment:
-  gyro_bias: none
+  gyro_bias: still_vectors
   tilt_gain: 0.1
   declination_rad: 0.06981317007977318
 # Hand-waved calibrations see a field that drifts near the body: the ellipsoid fit is held near a

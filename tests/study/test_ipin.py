@@ -10,7 +10,7 @@ from _paths import DATA
 
 from pdrjax.io import load_ipin
 from pdrjax.magnetics import SpherePrior
-from pdrjax.pdr import fit_calibration
+from pdrjax.pdr import Robust, StillPhaseVectors, fit_calibration
 from pdrjax.study import compose
 from pdrjax.study.ipin import interleave_by_route, ipin_eval_task, ipin_fit_task, ipin_params, route_of
 
@@ -31,10 +31,16 @@ def test_folds_follow_the_routes():
 def test_params_from_the_phone_preset_a_fit_and_overrides(tmp_path):
     saved = tmp_path / "fit.json"
     saved.write_text('{"values": {"length.tau": 0.5, "fusion.alpha": 0.7}}')
-    params = ipin_params(compose([*ONE_LOG, "pdr.fusion.beta=0.3", f"study.fit_json={saved}"]))
+    # A fit of Eq. 33's weights (the fit task's) applies to Eq. 33; ipin_eval's robust heading refuses it.
+    eq33 = [*ONE_LOG, "pdr.fusion.rule=eq33", "pdr.fusion.beta=0.3", f"study.fit_json={saved}"]
+    params = ipin_params(compose(eq33))
     assert float(params.length.tau) == 0.5 and float(params.fusion.alpha) == 0.7
     assert float(params.fusion.beta) == pytest.approx(0.3)
+    with pytest.raises(ValueError, match=r"'fusion\.alpha': Robust has no field 'alpha'"):
+        ipin_params(compose([*ONE_LOG, f"study.fit_json={saved}"]))
+    assert isinstance(ipin_params(compose(ONE_LOG)).fusion, Robust)  # configs/experiment/ipin_eval.yaml
     assert float(params.steps.threshold_mps2) == pytest.approx(0.6)  # configs/pdr/phone.yaml
+    assert isinstance(params.alignment.gyro_bias, StillPhaseVectors)
     # configs/pdr/phone.yaml: the sphere prior with the library's widths; the paper preset has none.
     prior = params.calibration.prior
     assert isinstance(prior, SpherePrior)
