@@ -27,6 +27,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
+import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 
@@ -59,6 +60,8 @@ class Diagnosis:
         field_raw_uT, field_corrected_uT: ``(T,)`` |B| of the raw and the fit-corrected readings.
         fit: the calibration fit's diagnostics (``ok``, ``result``, ``field_uT``, ``rms_uT``,
             ``coverage``, ``eigenvalue_ratio``).
+        gyro_bias_rad_s: ``(3,)`` the gyro bias the alignment removed (`Alignment.bias`, with the
+            calibrated field), body axes.
         streams: the loader's `StreamInfo` per stream (empty if it recorded none).
     """
 
@@ -79,12 +82,13 @@ class Diagnosis:
     field_raw_uT: np.ndarray
     field_corrected_uT: np.ndarray
     fit: dict
+    gyro_bias_rad_s: np.ndarray = field(default_factory=lambda: np.zeros(3))
     streams: dict[str, StreamInfo] = field(default_factory=dict)
     landmark_t_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     def summary(self) -> dict[str, float]:
         """One row of numbers: the departure at the end of the walk and its RMS, the rate ratio and lag,
-        the mean absolute segment error per method, the fit's field and result."""
+        the mean absolute segment error per method, the fit's field and result, the gyro bias removed."""
         row: dict[str, object] = {"rate_ratio": self.rate_ratio, "lag_s": self.lag_s}
         if self.departure_rad is not None:
             walking = self.departure_rad[self.walk]
@@ -94,6 +98,12 @@ class Diagnosis:
             mean_abs = self.segments.groupby("method")["error_deg"].apply(lambda e: float(np.mean(np.abs(e))))
             row.update({f"segment_error_deg.{m}": v for m, v in mean_abs.items()})
         row.update({f"fit.{k}": v for k, v in self.fit.items()})
+        row.update(
+            {
+                f"gyro_bias_deg_s.{a}": float(np.degrees(b))
+                for a, b in zip("xyz", self.gyro_bias_rad_s, strict=True)
+            }
+        )
         return row
 
 
@@ -169,14 +179,18 @@ def diagnose(
 
     field_raw = np.linalg.norm(np.asarray(recording.mag), axis=1)
     corrected = np.asarray(fit.correct(recording.mag)) if bool(fit.ok) else np.asarray(recording.mag)
-    attitude, _ = params.alignment.align(
+    # The calibrated field, as the pipeline's calibrated schemes align with (the gyro bias of
+    # `StillPhaseVectors` reads it).
+    aligning = (
         recording.acc,
         recording.gyr,
-        recording.mag,
+        jnp.asarray(corrected, recording.mag.dtype),
         recording.fs,
         recording.still & recording.valid,
         start,
     )
+    attitude, _ = params.alignment.align(*aligning)
+    gyro_bias = np.asarray(params.alignment.bias(*aligning))
     gyro_heading = np.unwrap(Estimate.from_quat(t, attitude).heading_rad)
 
     step_headings = {}
@@ -252,6 +266,7 @@ def diagnose(
         field_raw_uT=field_raw,
         field_corrected_uT=np.linalg.norm(corrected, axis=1),
         fit=_fit_summary(fit),
+        gyro_bias_rad_s=gyro_bias,
         streams=dict(streams or {}),
         landmark_t_s=np.zeros(0) if landmark_t_s is None else landmark_t_s,
     )

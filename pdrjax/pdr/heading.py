@@ -264,6 +264,20 @@ class Alignment(eqx.Module):
         if not self.fallback_s > 0:
             raise ValueError(f"Alignment: fallback_s must be positive, got {self.fallback_s}")
 
+    def bias(
+        self,
+        acc: Float[Array, "T 3"],
+        gyr: Float[Array, "T 3"],
+        field_body: Float[Array, "T 3"],
+        fs: Float[ArrayLike, ""],
+        still: Bool[Array, " T"],
+        start: Int[ArrayLike, ""],
+    ) -> Float[Array, "3"]:
+        """The gyro bias `align` subtracts, rad/s: ``gyro_bias``'s estimate from the still samples
+        before ``start`` (the same arguments as `align`)."""
+        still = still & (jnp.arange(still.shape[0]) < start)
+        return self.gyro_bias.estimate(gyr, still, acc=acc, field_body=field_body, fs=fs)
+
     # One compiled program per recording shape, shared by every scheme and every call (an eager
     # ``lax.scan`` would compile its closure again on each call).
     @eqx.filter_jit
@@ -292,7 +306,7 @@ class Alignment(eqx.Module):
             initial,
             gyr,
             1.0 / fs,
-            self.gyro_bias.estimate(gyr, still, acc=acc, field_body=field_body, fs=fs),
+            self.bias(acc, gyr, field_body, fs, still, start),
             start_index=start,
             acc=acc,
             tilt_gain=self.tilt_gain,

@@ -46,6 +46,10 @@ def test_a_reference_with_a_known_drift_and_lag_is_measured(walk):
     assert late.rate_ratio == pytest.approx(1.0, abs=0.05)
     summary = late.summary()
     assert {"rate_ratio", "lag_s", "departure_end_deg", "fit.field_uT", "fit.result"} <= set(summary)
+    # The bias the alignment removed: the paper's, the mean rate of the still samples before the walk.
+    before = np.asarray(recording.still & recording.valid) & (np.arange(t.size) < start)
+    np.testing.assert_allclose(own.gyro_bias_rad_s, np.asarray(recording.gyr)[before].mean(axis=0), rtol=1e-9)
+    assert summary["gyro_bias_deg_s.z"] == pytest.approx(np.degrees(own.gyro_bias_rad_s[2]))
 
 
 def test_landmark_segments_score_the_heading_against_the_bearing(walk):
