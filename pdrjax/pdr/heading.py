@@ -152,9 +152,11 @@ class StillPhaseMean(GyroBiasSource):
 
 
 class FactoryCalibrated(GyroBiasSource):
-    """None: the gyroscope is trusted as delivered. Right for phones, whose driver removes the bias
-    (Android's TYPE_GYROSCOPE) and whose "still" phase is a hand that slowly turns: on the IPIN logs
-    that turn is 5–10 mrad/s and, subtracted as a bias, would add 0.3–0.6°/s of drift."""
+    """None: the gyroscope is trusted as delivered, as a phone's driver means it to be (Android's
+    TYPE_GYROSCOPE removes a bias estimate). Better than `StillPhaseMean` for a phone, whose "still" phase
+    is a hand that slowly turns (on the IPIN logs 5–10 mrad/s, which subtracted as a bias adds 0.3–0.6°/s
+    of drift); the drivers still leave up to ~0.5°/s per axis there, which `StillPhaseVectors` separates
+    from the turn. The choice without any still phase (e.g. the Tyrex walks)."""
 
     name: ClassVar[str] = "none"
 

@@ -335,7 +335,8 @@ def robust_heading(
         fusion: the detector's thresholds and the filter's noise levels (default `Robust()`).
         alignment: initial alignment, gyro bias, tilt correction and declination (default `Alignment()`,
             the paper's: still-phase gyro bias, no tilt correction; for phones e.g.
-            ``Alignment(gyro_bias=FactoryCalibrated(), tilt_gain=0.05)``).
+            ``Alignment(gyro_bias=StillPhaseVectors(), tilt_gain=0.1)`` with a still phase before the
+            walk, ``Alignment(gyro_bias=FactoryCalibrated(), tilt_gain=0.05)`` without one).
         bias_filter: the residual-bias UKF's settings (default `ResidualBiasFilter()`).
         residual_bias: track the residual bias with the UKF, learning only from samples that pass the
             magnitude test; its innovation gate is the detector's NIS test.
