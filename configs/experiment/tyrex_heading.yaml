@@ -4,6 +4,7 @@
 #   (+ data.calibration_path=DIR for calib_mag_* folders elsewhere, study.sync=gyro, study.warmup_s=5)
 defaults:
   - override /data: tyrex
+  - override /pdr: phone
 experiment:
   task: tyrex_heading
   name: tyrex_heading

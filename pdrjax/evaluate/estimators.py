@@ -259,17 +259,21 @@ class GyroIntegration:
 @dataclass(frozen=True)
 class PdrjaxRobust:
     """pdrjax's disturbance-aware heading (`pdrjax.pdr.robust_heading`) on the whole walk with the context's
-    ellipsoid, the gyroscope trusted as delivered (Android's calibrated one on a Tyrex walk) and a 0.05 rad/s
-    tilt correction.
+    ellipsoid and ``alignment``.
 
     Attributes:
         name: the row's label.
         detection: False runs the same filter updated by every sample (`pdrjax.pdr.robust_heading.no_detection`:
             no detector, no gate, no residual-bias filter), i.e. what the detection buys.
+        alignment: gyro bias, tilt correction (declination: irrelevant to a score that removes the constant
+            offset); None: the gyroscope trusted as delivered (Android's calibrated one on a Tyrex walk) and
+            a 0.05 rad/s tilt correction. The ``tyrex_heading`` task passes its ``pdr`` preset's
+            (``pdr=phone``).
     """
 
     name: str = "pdrjax_robust"
     detection: bool = True
+    alignment: Alignment | None = None
 
     def __call__(self, recording: Recording, reference: Any, context: WalkContext | None = None) -> Estimate:
         ellipsoid = _needs(context, "ellipsoid", f"PdrjaxRobust({self.name})")
@@ -278,7 +282,7 @@ class PdrjaxRobust:
             eqx.tree_at(lambda r: r.gyr, recording, gyr),
             ellipsoid,
             mask=np.asarray(recording.valid),
-            alignment=Alignment(gyro_bias=FactoryCalibrated(), tilt_gain=0.05),
+            alignment=self.alignment or Alignment(gyro_bias=FactoryCalibrated(), tilt_gain=0.05),
             **({} if self.detection else no_detection()),
         )
         return Estimate.from_quat(np.asarray(recording.t), np.asarray(out.attitude))

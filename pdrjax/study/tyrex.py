@@ -12,7 +12,8 @@ capture time alignment scored, ``study.warmup_s`` the seconds not scored after t
 Estimators: the references (`pdrjax.evaluate.REFERENCE_ESTIMATORS`: Android's rotation vector ``rv``,
 x-io's Fusion AHRS ``fus_ell`` and ``fus_rej``, gyroscope-only ``gyro``) and pdrjax's
 (`pdrjax.evaluate.PDRJAX_ESTIMATORS`: ``pdrjax_robust``, ``pdrjax_no_detection``), each with its own
-settings (see `pdrjax.evaluate.estimators`). The Fusion rows need ``imufusion`` (``pip install
+settings (see `pdrjax.evaluate.estimators`); pdrjax's align with the ``pdr`` preset's `Alignment` (the
+experiment selects ``pdr=phone``: on walks without a still phase its gyro bias is zero). The Fusion rows need ``imufusion`` (``pip install
 'pdrjax[eval]'``).
 
 Table: one row per walk × estimator (walk, method, calib, n and the `pdrjax.evaluate.HeadingScore`
@@ -25,6 +26,7 @@ written to ``checks.csv``. Run in float64 (``study.precision: float64`` in the e
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 from pathlib import Path
 
@@ -32,7 +34,8 @@ import pandas as pd
 
 from pdrjax.evaluate import PDRJAX_ESTIMATORS, REFERENCE_ESTIMATORS, evaluate_walk, pooled_table
 from pdrjax.evaluate.tyrex import find_calibrations, find_walks
-from pdrjax.study.config import Config, flatten_settings
+from pdrjax.pdr import Alignment
+from pdrjax.study.config import Config, build_params, flatten_settings
 from pdrjax.study.provenance import provenance
 from pdrjax.study.summary import frame_markdown
 from pdrjax.study.tasks import TaskOutput, real_data_output, register_task, require_path, write_table
@@ -65,9 +68,11 @@ def evaluate_tyrex(
     *,
     sync: str = "file",
     warmup_s: float = 5.0,
+    alignment: Alignment | None = None,
     progress: bool = True,
 ) -> tuple[pd.DataFrame, pd.DataFrame, pd.DataFrame]:
-    """Every texting walk of ``directory`` scored: ``(per-walk rows, pooled rows, side checks)``."""
+    """Every texting walk of ``directory`` scored: ``(per-walk rows, pooled rows, side checks)``; pdrjax's
+    estimators with ``alignment`` (`PdrjaxRobust`'s default when None)."""
     try:
         walks = find_walks(directory)
     except FileNotFoundError as error:
@@ -77,7 +82,10 @@ def evaluate_tyrex(
         raise ValueError(
             f"no calib_mag_* folder under {directory} or data.calibration_path {calibration_dirs or None}"
         )
-    estimators = [*REFERENCE_ESTIMATORS, *PDRJAX_ESTIMATORS]
+    estimators = [
+        *REFERENCE_ESTIMATORS,
+        *(dataclasses.replace(estimator, alignment=alignment) for estimator in PDRJAX_ESTIMATORS),
+    ]
     evaluations = []
     for walk in walks:
         evaluation = evaluate_walk(walk, calibs, estimators, warmup_s=warmup_s, sync=sync)
@@ -100,7 +108,12 @@ def tyrex_heading_task(config: Config, out_dir: Path, *, progress: bool = True) 
 
     def compute() -> pd.DataFrame:
         rows, pooled, checks = evaluate_tyrex(
-            directory, extra, sync=study.sync, warmup_s=study.warmup_s, progress=progress
+            directory,
+            extra,
+            sync=study.sync,
+            warmup_s=study.warmup_s,
+            alignment=build_params(config.pdr).alignment,
+            progress=progress,
         )
         write_table(checks, out_dir / "checks.csv")
         return pd.concat([rows, pooled], ignore_index=True)
