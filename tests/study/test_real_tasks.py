@@ -6,6 +6,8 @@ import pandas as pd
 import pytest
 from _paths import DATA
 
+from pdrjax.evaluate import PdrjaxRobust
+from pdrjax.pdr import StillPhaseVectors
 from pdrjax.study import compose, run_task
 
 IPOL = DATA / "ipol_gait_lowback"
@@ -68,6 +70,29 @@ def test_tyrex_heading_on_the_excerpt(tmp_path):
     checks = pd.read_csv(tmp_path / "checks.csv")
     assert list(checks.walk) == ["Thibaud_Nexus5_NoDist_Texting"] and checks.scored_frames[0] > 500
     assert "pooled:" in output.markdown and "per walk:" in output.markdown
+
+
+def test_tyrex_heading_aligns_pdrjax_estimators_with_its_pdr_preset(tmp_path, monkeypatch):
+    import pdrjax.study.tyrex as task
+
+    seen = {}
+
+    class Stop(Exception):
+        pass
+
+    def capture(walk, calibs, estimators, **_):
+        seen["estimators"] = estimators
+        raise Stop  # before any work
+
+    monkeypatch.setattr(task, "evaluate_walk", capture)
+    overrides = ["experiment=tyrex_heading", f"data.path={TYREX}", f"data.calibration_path={TYREX_CALIB}"]
+    with pytest.raises(Stop):
+        run_task(compose([*overrides, "pdr.alignment.tilt_gain=0.07"]), tmp_path, progress=False)
+    own = {e.name: e for e in seen["estimators"] if isinstance(e, PdrjaxRobust)}
+    assert set(own) == {"pdrjax_robust", "pdrjax_no_detection"}
+    for estimator in own.values():  # configs/pdr/phone.yaml, with the command line's override
+        assert isinstance(estimator.alignment.gyro_bias, StillPhaseVectors)
+        assert float(estimator.alignment.tilt_gain) == pytest.approx(0.07)
 
 
 def test_disturbance_mc_one_short_walk(tmp_path):
