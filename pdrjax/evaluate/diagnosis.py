@@ -27,7 +27,6 @@ from __future__ import annotations
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
-import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 
@@ -178,13 +177,13 @@ def diagnose(
     fit = any_result.fit
 
     field_raw = np.linalg.norm(np.asarray(recording.mag), axis=1)
-    corrected = np.asarray(fit.correct(recording.mag)) if bool(fit.ok) else np.asarray(recording.mag)
+    corrected = fit.correct(recording.mag) if bool(fit.ok) else recording.mag
     # The calibrated field, as the pipeline's calibrated schemes align with (the gyro bias of
     # `StillPhaseVectors` reads it).
     aligning = (
         recording.acc,
         recording.gyr,
-        jnp.asarray(corrected, recording.mag.dtype),
+        corrected,
         recording.fs,
         recording.still & recording.valid,
         start,
@@ -264,7 +263,7 @@ def diagnose(
             rows, columns=["segment", "t_start_s", "t_end_s", "bearing_deg", "method", "error_deg"]
         ),
         field_raw_uT=field_raw,
-        field_corrected_uT=np.linalg.norm(corrected, axis=1),
+        field_corrected_uT=np.linalg.norm(np.asarray(corrected), axis=1),
         fit=_fit_summary(fit),
         gyro_bias_rad_s=gyro_bias,
         streams=dict(streams or {}),

@@ -282,7 +282,9 @@ class PdrjaxRobust:
             eqx.tree_at(lambda r: r.gyr, recording, gyr),
             ellipsoid,
             mask=np.asarray(recording.valid),
-            alignment=self.alignment or Alignment(gyro_bias=FactoryCalibrated(), tilt_gain=0.05),
+            alignment=Alignment(gyro_bias=FactoryCalibrated(), tilt_gain=0.05)
+            if self.alignment is None
+            else self.alignment,
             **({} if self.detection else no_detection()),
         )
         return Estimate.from_quat(np.asarray(recording.t), np.asarray(out.attitude))
