@@ -31,6 +31,10 @@ class Recording(eqx.Module):
         still: ``(T,)`` True while the sensor is at rest.
         walk: ``(T,)`` True while walking.
         valid: ``(T,)`` True for real samples, False for padding.
+        pdr_preset: the `pdrjax.pdr.PRESETS` entry the pipeline uses when given no parameters: ``"paper"``
+            (the paper's waist-mounted sensor; simulated walks and most loaders) or ``"phone"`` (a
+            hand-held phone; `load_ipin` and `load_tyrex` set it). Static: recordings stacked for
+            ``vmap`` must share it.
     """
 
     t: Float[Array, " T"]
@@ -42,6 +46,7 @@ class Recording(eqx.Module):
     still: Bool[Array, " T"]
     walk: Bool[Array, " T"]
     valid: Bool[Array, " T"]
+    pdr_preset: str = eqx.field(static=True, default="paper")
 
 
 def stack_recordings(recordings: Sequence[Recording]) -> Recording:
@@ -49,6 +54,12 @@ def stack_recordings(recordings: Sequence[Recording]) -> Recording:
     the longest, with ``valid``, ``walk``, ``still`` and ``calibration`` False on the padding."""
     if not recordings:
         raise ValueError("stack_recordings: no recordings given")
+    presets = sorted({r.pdr_preset for r in recordings})
+    if len(presets) > 1:
+        raise ValueError(
+            f"stack_recordings: the recordings have different presets {presets}; a batch runs one pipeline, "
+            "so stack recordings of one kind (or give them one: dataclasses.replace(recording, pdr_preset=...))"
+        )
     length = max(int(r.t.shape[0]) for r in recordings)
 
     def pad(r: Recording) -> Recording:

@@ -7,10 +7,13 @@ defaults:
 experiment:
   task: fit
   name: fit_ipin
-  description: "Cross-validated fit of step length and fusion weights to IPIN logs (gradient vs random search)."
+  description: "Cross-validated fit of step length (and, with pdr.fusion.rule=eq33, fusion weights) to IPIN logs (gradient vs random search)."
 study:
   schemes: [uncalibrated, initial, online, gyro_only]
-  fit_names: [length.tau, fusion.alpha, fusion.beta, fusion.lam]
+  # The phone preset's robust heading: τ (the filter's noise levels are not identified by the distance
+  # and end-point residuals of these logs). Eq. 33's weights: pdr.fusion.rule=eq33
+  # 'study.fit_names=[length.tau,fusion.alpha,fusion.beta,fusion.lam]'.
+  fit_names: [length.tau]
   fit_max_steps: 20
   precision: float64
   figures: false

@@ -9,11 +9,6 @@ experiment:
   task: ipin_eval
   name: ipin_eval
   description: "IPIN 2023 Track 3 logs: closed-loop and landmark errors of pdrjax's schemes and the phone's AHRS."
-# The disturbance-aware heading (pdrjax.pdr.Robust) for every scheme: indoors the field is disturbed
-# most of the walk, and Eq. 33 lets it in (the fit experiment keeps Eq. 33, whose weights it fits).
-pdr:
-  fusion:
-    rule: robust
 study:
   schemes: [uncalibrated, initial, online, gyro_only]
   precision: float64

@@ -6,7 +6,8 @@
 # a step threshold of 0.6 m/s² and Weinberg's p = 1/4 as in the IPIN reference measurement (a hand-held
 # phone sees more acceleration noise than a waist-worn sensor: +0.2 m/s² counts 5–15 % extra steps on
 # these logs); τ = 0.45 is that measurement's fit on the eight development logs, a starting point for
-# the fit task.
+# the fit task. pdrjax.pdr.phone_params is the same preset in Python (what load_ipin and load_tyrex
+# recordings get from run() by default; a test keeps the two equal).
 steps:
   threshold_mps2: 0.6
 length:
@@ -16,6 +17,11 @@ alignment:
   gyro_bias: still_vectors
   tilt_gain: 0.1
   declination_rad: 0.06981317007977318
+# The disturbance-aware heading (pdrjax.pdr.Robust) for every scheme: indoors the field is disturbed
+# most of the walk, and Eq. 33 lets it in (online 7.9 % closed loop on the IPIN development logs with
+# Eq. 33, 4.7 % with this; pdr.fusion.rule=eq33 to fit or compare Eq. 33's weights).
+fusion:
+  rule: robust
 # Hand-waved calibrations see a field that drifts near the body: the ellipsoid fit is held near a
 # sphere of the data's own radius (a MAP fit, pdrjax.magnetics.SpherePrior) instead of running away.
 calibration:

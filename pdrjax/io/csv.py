@@ -193,6 +193,7 @@ def load_csv(
     still: Span | None = None,
     walk: Span | None = None,
     phase_options: dict | None = None,
+    pdr_preset: str = "paper",
 ) -> tuple[Recording, CsvReference]:
     """Load a delimited text file of accelerometer, gyroscope and magnetometer columns.
 
@@ -210,6 +211,8 @@ def load_csv(
         max_gap_s: the longest gap, or run of empty/NaN cells, a stream may have.
         calibration, still, walk: the phases as masks or ``(start, end)`` spans in seconds on the
             file's clock; default detected (`pdrjax.io.streams.detect_phases`, tuned by ``phase_options``).
+        pdr_preset: the pipeline the recording gets by default (``Recording.pdr_preset``: ``"paper"``
+            for a body-worn sensor, ``"phone"`` for a hand-held phone).
 
     Returns:
         ``(Recording, CsvReference)``.
@@ -287,6 +290,7 @@ def load_csv(
         still=still,
         walk=walk,
         phase_options=phase_options,
+        pdr_preset=pdr_preset,
     )
     for s, (t, values) in streams.items():
         finite = np.isfinite(values).all(axis=1)

@@ -205,6 +205,7 @@ def load_ipin(
         still=still,
         walk=walk,
         phase_options=phase_options,
+        pdr_preset="phone",
     )
     t = np.asarray(recording.t)
     mag_raw = np.asarray(records["MAGN"])

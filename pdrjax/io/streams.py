@@ -273,6 +273,7 @@ def build_recording(
     still: Span | None = None,
     walk: Span | None = None,
     phase_options: dict | None = None,
+    pdr_preset: str = "paper",
 ) -> Recording:
     """One uniform-clock `Recording` from the ``acc``, ``gyr`` and ``mag`` streams ``{name: (t, values)}``.
 
@@ -285,6 +286,8 @@ def build_recording(
         min_duration_s: the shortest recording accepted.
         calibration, still, walk: each phase as a mask or ``(start, end)`` span(s) in seconds on the
             output clock; `detect_phases` finds the ones not given (``phase_options`` are its keywords).
+        pdr_preset: ``Recording.pdr_preset``, the pipeline the recording gets by default (``"phone"`` for
+            hand-held phones).
 
     The output clock starts at the latest stream start; ``t`` keeps the streams' time origin.
     """
@@ -333,4 +336,5 @@ def build_recording(
         still=jnp.asarray(masks["still"]),
         walk=jnp.asarray(masks["walk"]),
         valid=jnp.ones(grid.shape, bool),
+        pdr_preset=pdr_preset,
     )

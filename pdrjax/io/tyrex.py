@@ -372,6 +372,7 @@ def load_tyrex(
         still=still,
         walk=walk,
         phase_options=phase_options,
+        pdr_preset="phone",
     )
     grid = np.asarray(recording.t)
     device, start = _read_properties(directory / "record.properties", source)

@@ -31,6 +31,7 @@ from pdrjax.pdr.heading import magnetic_heading as magnetic_heading
 from pdrjax.pdr.heading import tilt_from_gravity as tilt_from_gravity
 from pdrjax.pdr.pipeline import FUSIONS as FUSIONS
 from pdrjax.pdr.pipeline import PAPER_SCHEMES as PAPER_SCHEMES
+from pdrjax.pdr.pipeline import PRESETS as PRESETS
 from pdrjax.pdr.pipeline import SCHEMES as SCHEMES
 from pdrjax.pdr.pipeline import Calibration as Calibration
 from pdrjax.pdr.pipeline import PdrParams as PdrParams
@@ -38,6 +39,8 @@ from pdrjax.pdr.pipeline import PdrResult as PdrResult
 from pdrjax.pdr.pipeline import SmoothPdrResult as SmoothPdrResult
 from pdrjax.pdr.pipeline import calibration_samples as calibration_samples
 from pdrjax.pdr.pipeline import fit_calibration as fit_calibration
+from pdrjax.pdr.pipeline import phone_params as phone_params
+from pdrjax.pdr.pipeline import preset_params as preset_params
 from pdrjax.pdr.pipeline import run as run
 from pdrjax.pdr.pipeline import run_schemes as run_schemes
 from pdrjax.pdr.pipeline import run_smooth as run_smooth

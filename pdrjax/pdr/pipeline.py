@@ -42,7 +42,7 @@ from pdrjax._platform import is_traced
 from pdrjax.geometry import angle_diff, wrap_angle
 from pdrjax.magnetics import NUM_PARAMETERS, EllipsoidFit, ResidualBiasFilter, SpherePrior, fit_ellipsoid
 from pdrjax.pdr.fusion import Eq33, FusionInputs, GyroOnly, HeadingFusion, MagOnly, fuse_at_steps
-from pdrjax.pdr.heading import Alignment, magnetic_heading
+from pdrjax.pdr.heading import Alignment, StillPhaseVectors, magnetic_heading
 from pdrjax.pdr.robust_heading import Robust
 from pdrjax.pdr.step_length import Power, StepLength
 from pdrjax.pdr.steps import StepDetection, Steps
@@ -137,6 +137,39 @@ class PdrParams(eqx.Module):
         if isinstance(params.fusion, Eq33):
             params = eqx.tree_at(lambda p: p.fusion.angle_width_rad, params, jnp.zeros(()))
         return params
+
+
+def phone_params() -> PdrParams:
+    """The ``phone`` preset: a hand-held phone in texting pose (`configs/pdr/phone.yaml`, which the tests
+    keep equal to this; the numbers and their sources are there): the gyro bias matched to the rotation
+    of gravity and the field over the still phase (`StillPhaseVectors`), gravity-aided tilt (gain 0.1),
+    a sphere prior on the hand-waved calibration, a 0.6 m/s² step threshold, Weinberg's p = 1/4 with
+    τ = 0.45, the disturbance-aware heading (`Robust`), and the IPIN 2023 site's declination (≈ +4°,
+    Nuremberg; set ``alignment.declination_rad`` for another site)."""
+    return PdrParams(
+        steps=StepDetection(threshold_mps2=0.6),
+        length=Power(tau=0.45, exponent=0.25),
+        fusion=Robust(),
+        alignment=Alignment(
+            gyro_bias=StillPhaseVectors(), tilt_gain=0.1, declination_rad=0.06981317007977318
+        ),
+        calibration=Calibration(prior=SpherePrior()),
+    )
+
+
+PRESETS = {"paper": PdrParams, "phone": phone_params}
+"""Named pipelines, ``{name: () -> PdrParams}``: ``paper`` (`PdrParams()`, the paper's waist-mounted
+sensor, unchanged) and ``phone`` (`phone_params`). ``Recording.pdr_preset`` picks the one `run`,
+`run_schemes` and `run_smooth` use when given no parameters."""
+
+
+def preset_params(recording: Recording) -> PdrParams:
+    """The `PdrParams` of ``recording.pdr_preset`` (a ValueError names an unknown one)."""
+    if recording.pdr_preset not in PRESETS:
+        raise ValueError(
+            f"Recording.pdr_preset must be one of {sorted(PRESETS)}, got {recording.pdr_preset!r}"
+        )
+    return PRESETS[recording.pdr_preset]()
 
 
 class PdrResult(eqx.Module):
@@ -245,10 +278,12 @@ def fit_calibration(
     recording: Recording, max_calibration_samples: int = 4096, calibration: Calibration | None = None
 ) -> EllipsoidFit:
     """The ellipsoid fit of the recording's calibration phase, as the schemes use it (never raises;
-    check ``ok``): ``calibration.fit`` (default `Calibration()`, the paper's; pass ``params.calibration``
-    for a pipeline's own). Compute it once and pass it as ``fit=`` when the pipeline runs many times on
-    the same recording, e.g. while fitting `PdrParams`: the fit does not depend on the other stages."""
-    return (Calibration() if calibration is None else calibration).fit(recording, max_calibration_samples)
+    check ``ok``): ``calibration.fit`` (default: the recording's preset's, `preset_params`; pass
+    ``params.calibration`` for a pipeline's own). Compute it once and pass it as ``fit=`` when the pipeline
+    runs many times on the same recording, e.g. while fitting `PdrParams`: the fit does not depend on the
+    other stages."""
+    calibration = preset_params(recording).calibration if calibration is None else calibration
+    return calibration.fit(recording, max_calibration_samples)
 
 
 def _prepare(
@@ -319,6 +354,8 @@ def run(
 ) -> PdrResult:
     """Run the exact PDR pipeline on one recording with one of the schemes (module docstring).
 
+    ``params`` None: the recording's preset (`preset_params`: the paper's pipeline for simulated walks,
+    the phone's for `load_ipin` and `load_tyrex` recordings).
     Vmap over walks or over `PdrParams` at the call site. ``max_steps`` (static) sizes the step arrays;
     ``max_calibration_samples`` (static) bounds the ellipsoid fit's work: a longer calibration phase is
     evenly subsampled (`calibration_samples`). ``fit``: a precomputed `fit_calibration` of this
@@ -329,7 +366,7 @@ def run(
             phase before it, with a calibration phase too short to fit (magnetometer schemes), or in
             which no step is detected. Under jit/vmap these show as ``fit.ok`` False or zero steps.
     """
-    params = PdrParams() if params is None else params
+    params = preset_params(recording) if params is None else params
     prepared = _prepare(recording, params, scheme, max_calibration_samples, fit)
     return _run_prepared(recording, params, prepared, max_steps)
 
@@ -342,8 +379,9 @@ def run_schemes(
     max_steps: int = 1024,
     max_calibration_samples: int = 4096,
 ) -> dict[str, PdrResult]:
-    """`run` for several schemes of one recording, sharing the calibration fit: ``{scheme: PdrResult}``."""
-    params = PdrParams() if params is None else params
+    """`run` for several schemes of one recording, sharing the calibration fit: ``{scheme: PdrResult}``
+    (``params`` None: the recording's preset)."""
+    params = preset_params(recording) if params is None else params
     unknown = [s for s in schemes if s not in SCHEMES]
     if unknown:
         raise ValueError(f"run_schemes: schemes must be among {SCHEMES}, got {unknown}")
@@ -418,13 +456,13 @@ def run_smooth(
 ) -> SmoothPdrResult:
     """Run the relaxed pipeline (module docstring); differentiate a loss of its output.
 
-    Same schemes, parameters, inputs and errors as `run`; the stages' relaxation widths come from
-    ``params`` (`PdrParams.hardened` reproduces `run`). ``interval_window`` (static) is how many past
+    Same schemes, parameters (default: the recording's preset), inputs and errors as `run`; the
+    stages' relaxation widths come from ``params`` (`PdrParams.hardened` reproduces `run`). ``interval_window`` (static) is how many past
     samples the minimum-interval test looks at; it must exceed ``T_th · f_s`` (checked on concrete
     input). ``fit`` is a precomputed `fit_calibration` of this recording (default: fitted here).
     With the `Robust` fusion the heading is the disturbance-aware filter's at every sample (see `Robust`).
     """
-    params = PdrParams() if params is None else params
+    params = preset_params(recording) if params is None else params
     detector = params.steps
     if not is_traced(recording.fs, detector.min_interval_s):
         needed = float(detector.min_interval_s) * float(recording.fs)

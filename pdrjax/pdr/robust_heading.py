@@ -333,8 +333,9 @@ def robust_heading(
         fit: the magnetometer calibration (`pdrjax.magnetics.fit_ellipsoid`, e.g. of a separate
             calibration recording); None uses the raw readings.
         fusion: the detector's thresholds and the filter's noise levels (default `Robust()`).
-        alignment: initial alignment, gyro bias, tilt correction and declination (default `Alignment()`,
-            the paper's: still-phase gyro bias, no tilt correction; for phones e.g.
+        alignment: initial alignment, gyro bias, tilt correction and declination (default: the
+            recording's preset's, `pdrjax.pdr.preset_params`; the paper's is still-phase gyro bias, no
+            tilt correction; for phones e.g.
             ``Alignment(gyro_bias=StillPhaseVectors(), tilt_gain=0.1)`` with a still phase before the
             walk, ``Alignment(gyro_bias=FactoryCalibrated(), tilt_gain=0.05)`` without one).
         bias_filter: the residual-bias UKF's settings (default `ResidualBiasFilter()`).
@@ -346,7 +347,10 @@ def robust_heading(
             walk, so give a reference, e.g. from a geomagnetic model, for a strictly causal run).
     """
     fusion = Robust() if fusion is None else fusion
-    alignment = Alignment() if alignment is None else alignment
+    if alignment is None:
+        from pdrjax.pdr.pipeline import preset_params  # the pipeline imports this module
+
+        alignment = preset_params(recording).alignment
     tests = fusion.tests
     fs = float(np.asarray(recording.fs))
     valid = np.asarray(recording.valid, bool)

@@ -41,6 +41,7 @@ from pdrjax.pdr import (
     PdrParams,
     Power,
     StepDetection,
+    StillPhaseVectors,
 )
 from pdrjax.pdr.pipeline import PAPER_SCHEMES
 from pdrjax.sim import SENSOR_PRESETS, Scenario, stadium
@@ -182,7 +183,8 @@ class BiasFilterConfig:
 @dataclass
 class AlignmentConfig:
     """`Alignment` fields; ``gyro_bias`` names a `GYRO_BIAS_SOURCES` entry (``still``, ``none`` or
-    ``still_vectors``).
+    ``still_vectors``); ``bias_window_s`` and ``bias_endpoint_s`` are `StillPhaseVectors`' window and
+    end-point averaging (ignored by the other sources).
     ``declination_rad`` None: in simulation the simulated site's (`Scenario.field_declination_rad`), as a
     user would enter the local value; on recordings 0 (a data set's preset gives its site's)."""
 
@@ -190,6 +192,8 @@ class AlignmentConfig:
     tilt_gain: float = _default(Alignment, "tilt_gain")
     declination_rad: float | None = None
     fallback_s: float = _default(Alignment, "fallback_s")
+    bias_window_s: float = _default(StillPhaseVectors, "window_s")
+    bias_endpoint_s: float = _default(StillPhaseVectors, "endpoint_s")
 
 
 CALIBRATION_PRIORS = ("none", "sphere")
@@ -341,7 +345,12 @@ def build_params(pdr: PdrConfig, *, default_declination_rad: float = 0.0) -> Pdr
     }
     alignment = dataclasses.asdict(pdr.alignment)
     declination = alignment.pop("declination_rad")
-    gyro_bias = GYRO_BIAS_SOURCES[alignment.pop("gyro_bias")]()
+    source = GYRO_BIAS_SOURCES[alignment.pop("gyro_bias")]
+    source_fields = {
+        "window_s": alignment.pop("bias_window_s"),
+        "endpoint_s": alignment.pop("bias_endpoint_s"),
+    }
+    gyro_bias = source(**{k: v for k, v in source_fields.items() if k in source.__dataclass_fields__})
     calibration = pdr.calibration
     _one_of(calibration.prior, CALIBRATION_PRIORS, "pdr.calibration.prior")
     prior = None

@@ -25,7 +25,7 @@ import optimistix as optx
 
 from pdrjax.magnetics import EllipsoidFit
 from pdrjax.params import get_path, set_paths
-from pdrjax.pdr import Calibration, PdrParams, fit_calibration, run, run_smooth
+from pdrjax.pdr import Calibration, PdrParams, fit_calibration, preset_params, run, run_smooth
 from pdrjax.types import Recording
 
 __all__ = [
@@ -107,8 +107,8 @@ def fit_pdr_params(
         targets: ``{"distance_m": (R,)}`` walked distances (required: they also scale the end residuals)
             and optionally ``"end_m": (R, 2)`` true end points (zeros for closed loops).
         names: which parameters to fit, by their paths in `PdrParams` (``"length.tau"``, ``"fusion.alpha"``).
-        params: starting values, the fixed ones and the strategies (default `PdrParams()`; its
-            relaxation widths shape the relaxed pipeline).
+        params: starting values, the fixed ones and the strategies (default: the recordings' preset,
+            `preset_params`; its relaxation widths shape the relaxed pipeline).
         bounds: ``{name: (lo, hi)}`` overriding `DEFAULT_BOUNDS`.
         scheme: passed to `run_smooth`.
         max_steps, rtol, atol: Levenberg–Marquardt settings.
@@ -116,7 +116,7 @@ def fit_pdr_params(
     Raises:
         ValueError: unknown names, a start outside its bounds, missing or mis-shaped targets.
     """
-    params = PdrParams() if params is None else params
+    params = preset_params(recordings) if params is None else params
     names = list(names)
     bounds = {**DEFAULT_BOUNDS, **(bounds or {})}
     unknown = [n for n in names if n not in bounds]
@@ -249,7 +249,7 @@ def random_search(
 ) -> tuple[PdrParams, float]:
     """The baseline: ``num_samples`` uniform draws inside the bounds, scored with the exact pipeline;
     returns the best `PdrParams` and its training RMS (``num_samples`` pipeline evaluations)."""
-    params = PdrParams() if params is None else params
+    params = preset_params(recordings) if params is None else params
     bounds = {**DEFAULT_BOUNDS, **(bounds or {})}
     unknown = [n for n in names if n not in bounds]
     if unknown or num_samples < 1:

@@ -34,6 +34,7 @@ def test_xio_preset_converts_to_si_units(xio, table):
     recording, reference = xio
     t = np.asarray(recording.t)
     assert float(recording.fs) == 99.0  # the file's 99.2 Hz, rounded
+    assert recording.pdr_preset == "paper"  # the default; load_csv(..., pdr_preset="phone") for a phone
     assert reference.rates_hz["acc"] == pytest.approx(99.2, abs=0.1)
     assert t[0] == table["Time (s)"].iloc[0] and 11.5 < t[-1] - t[0] < 12.0
     # The clock starts at the first row, so the first sample is that row, converted.
@@ -55,8 +56,9 @@ def test_xio_preset_converts_to_si_units(xio, table):
 def test_explicit_columns_by_name_and_position_agree_with_the_preset(xio, table, tmp_path):
     expected = np.asarray(xio[0].acc)
     units = {"acc": "g", "gyr": "deg/s", "mag": "uT"}
-    by_name, _ = load_csv(XIO, columns=XIO_FUSION_COLUMNS, units=units, walk=[])
+    by_name, _ = load_csv(XIO, columns=XIO_FUSION_COLUMNS, units=units, walk=[], pdr_preset="phone")
     np.testing.assert_array_equal(np.asarray(by_name.acc), expected)
+    assert by_name.pdr_preset == "phone"
     positions = {"t": 0, **{f"gyr_{a}": 1 + i for i, a in enumerate("xyz")}}
     positions |= {f"acc_{a}": 4 + i for i, a in enumerate("xyz")} | {
         f"mag_{a}": 7 + i for i, a in enumerate("xyz")

@@ -38,6 +38,7 @@ def test_walk_excerpt_loads_with_plausible_units(walk):
     assert float(recording.fs) == 199.0  # the accelerometer's 198.6 Hz, rounded
     np.testing.assert_allclose(np.diff(t), 1 / 199.0, atol=1e-9)
     assert 14.0 < t[-1] - t[0] < 15.0 and t[0] == pytest.approx(0.566, abs=1e-3)  # gyro starts last
+    assert recording.pdr_preset == "phone"  # run(recording) uses pdrjax.pdr.phone_params
     assert recording.acc.shape == recording.gyr.shape == recording.mag.shape == (t.size, 3)
     assert np.linalg.norm(np.asarray(recording.acc), axis=1).mean() == pytest.approx(9.8, abs=0.3)
     # Raw field: hard iron ~(60, -75, 412) µT; minus Android's estimate it is the Earth field (~43 µT here).

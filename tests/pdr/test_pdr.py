@@ -1,3 +1,5 @@
+import dataclasses
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -14,6 +16,7 @@ from pdrjax.pdr import (
     Kim,
     PdrParams,
     Power,
+    Robust,
     StepDetection,
     StillPhaseMean,
     StillPhaseVectors,
@@ -24,6 +27,8 @@ from pdrjax.pdr import (
     fuse_at_steps,
     gyro_attitude,
     magnetic_heading,
+    phone_params,
+    preset_params,
     run,
     tilt_from_gravity,
 )
@@ -237,6 +242,28 @@ def test_the_calibration_stage_chooses_the_fit_the_schemes_use():
     assert float(result.fit.eigenvalue_ratio) < float(fit_calibration(recording).eigenvalue_ratio)
     with pytest.raises(TypeError, match="Calibration: prior must be a SpherePrior or None"):
         Calibration(prior="sphere")
+
+
+def test_a_recording_gets_its_presets_pipeline_by_default():
+    recording, _ = simulate(short_session(), key=jr.PRNGKey(5))
+    assert recording.pdr_preset == "paper" and eqx.tree_equal(preset_params(recording), PdrParams())
+    phone = dataclasses.replace(recording, pdr_preset="phone")  # what load_ipin / load_tyrex set
+    params = preset_params(phone)
+    assert isinstance(params.fusion, Robust) and isinstance(params.alignment.gyro_bias, StillPhaseVectors)
+    default, given = run(phone, scheme="initial"), run(phone, phone_params(), scheme="initial")
+    np.testing.assert_array_equal(default.positions_m, given.positions_m)
+    assert float(default.closed_loop_percent) != float(run(recording, scheme="initial").closed_loop_percent)
+    # fit_calibration follows the preset too: the phone's sphere prior, the paper's plain fit.
+    np.testing.assert_array_equal(fit_calibration(phone).A, default.fit.A)
+    np.testing.assert_array_equal(
+        fit_calibration(recording).A, fit_calibration(recording, calibration=Calibration()).A
+    )
+    with pytest.raises(
+        ValueError, match=r"Recording.pdr_preset must be one of \['paper', 'phone'\], got 'car'"
+    ):
+        run(dataclasses.replace(recording, pdr_preset="car"))
+    with pytest.raises(ValueError, match="different presets"):
+        stack_recordings([recording, phone])
 
 
 def test_unknown_scheme_raises():

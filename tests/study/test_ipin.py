@@ -3,6 +3,8 @@
 import json
 from pathlib import Path
 
+import equinox as eqx
+import jax
 import numpy as np
 import pandas as pd
 import pytest
@@ -10,8 +12,17 @@ from _paths import DATA
 
 from pdrjax.io import load_ipin
 from pdrjax.magnetics import SpherePrior
-from pdrjax.pdr import Robust, StillPhaseVectors, fit_calibration
+from pdrjax.pdr import (
+    Calibration,
+    PdrParams,
+    Robust,
+    StillPhaseMean,
+    StillPhaseVectors,
+    fit_calibration,
+    phone_params,
+)
 from pdrjax.study import compose
+from pdrjax.study.config import build_params
 from pdrjax.study.ipin import interleave_by_route, ipin_eval_task, ipin_fit_task, ipin_params, route_of
 
 LOGS = DATA / "ipin2023_track3"
@@ -31,14 +42,14 @@ def test_folds_follow_the_routes():
 def test_params_from_the_phone_preset_a_fit_and_overrides(tmp_path):
     saved = tmp_path / "fit.json"
     saved.write_text('{"values": {"length.tau": 0.5, "fusion.alpha": 0.7}}')
-    # A fit of Eq. 33's weights (the fit task's) applies to Eq. 33; ipin_eval's robust heading refuses it.
+    # A fit of Eq. 33's weights applies to Eq. 33; the phone preset's robust heading refuses it.
     eq33 = [*ONE_LOG, "pdr.fusion.rule=eq33", "pdr.fusion.beta=0.3", f"study.fit_json={saved}"]
     params = ipin_params(compose(eq33))
     assert float(params.length.tau) == 0.5 and float(params.fusion.alpha) == 0.7
     assert float(params.fusion.beta) == pytest.approx(0.3)
     with pytest.raises(ValueError, match=r"'fusion\.alpha': Robust has no field 'alpha'"):
         ipin_params(compose([*ONE_LOG, f"study.fit_json={saved}"]))
-    assert isinstance(ipin_params(compose(ONE_LOG)).fusion, Robust)  # configs/experiment/ipin_eval.yaml
+    assert isinstance(ipin_params(compose(ONE_LOG)).fusion, Robust)  # configs/pdr/phone.yaml
     assert float(params.steps.threshold_mps2) == pytest.approx(0.6)  # configs/pdr/phone.yaml
     assert isinstance(params.alignment.gyro_bias, StillPhaseVectors)
     # configs/pdr/phone.yaml: the sphere prior with the library's widths; the paper preset has none.
@@ -50,9 +61,28 @@ def test_params_from_the_phone_preset_a_fit_and_overrides(tmp_path):
     assert float(narrow.shape_std) == pytest.approx(0.02)
 
 
+def test_the_phone_config_is_the_python_preset_that_loaded_phones_get():
+    # configs/pdr/phone.yaml and pdrjax.pdr.phone_params are one preset: equal leaf by leaf.
+    configured, preset = build_params(compose(["pdr=phone"]).pdr), phone_params()
+    assert jax.tree.structure(configured) == jax.tree.structure(preset)
+    for a, b in zip(jax.tree.leaves(configured), jax.tree.leaves(preset), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))  # NaN (the prior's field) equals NaN
+    assert eqx.tree_equal(build_params(compose(["pdr=paper"]).pdr), PdrParams())
+    recording, _ = load_ipin(LOGS / "IPIN2023_T3_TrainingTrial01_repetition03.txt.gz", fs=25.0)
+    assert recording.pdr_preset == "phone"
+    # StillPhaseVectors' window is reachable from the config; the other sources have none.
+    shorter = build_params(compose(["pdr=phone", "pdr.alignment.bias_window_s=2.0"]).pdr)
+    assert float(shorter.alignment.gyro_bias.window_s) == 2.0
+    assert (
+        build_params(compose(["pdr.alignment.bias_window_s=2.0"]).pdr).alignment.gyro_bias == StillPhaseMean()
+    )
+
+
 def test_the_phone_preset_calibrates_a_log_whose_plain_fit_does_not_converge():
     recording, _ = load_ipin(DATA / "ipin2023_track3" / "IPIN2023_T3_TrainingTrial01_repetition03.txt.gz")
-    assert not bool(fit_calibration(recording).ok)  # the paper's plain fit (its own test shows why)
+    # The paper's plain fit does not converge here (its own test shows why); the phone preset's does.
+    assert not bool(fit_calibration(recording, calibration=Calibration()).ok)
+    assert bool(fit_calibration(recording).ok)  # load_ipin's recordings default to the phone preset
     fit = fit_calibration(recording, calibration=ipin_params(compose(ONE_LOG)).calibration)
     assert bool(fit.ok) and 20.0 < float(fit.field) < 70.0
 
