@@ -8,7 +8,7 @@ import pytest
 
 from pdrjax.pdr import PdrParams, Power, run
 from pdrjax.sim import Scenario, simulate
-from pdrjax.study import DEFAULT_BOUNDS, fit_pdr_params
+from pdrjax.study import DEFAULT_BOUNDS, fit_pdr_params, fitting
 
 SHORT = Scenario(calibration_s=10.0, still_s=2.0, walk_s=30.0, max_steps=96)
 START = PdrParams(length=Power(tau=0.15))
@@ -50,11 +50,31 @@ def test_bad_requests_raise_clear_errors(walks):
         fit_pdr_params(jax.tree.map(lambda x: x[0], recordings), targets, ["length.tau"])
 
 
-def test_cross_validation_scores_held_out_recordings_for_both_methods():
-    from pdrjax.study import cross_validate
+def test_cross_validation_scores_held_out_recordings_for_both_methods(monkeypatch):
+    from pdrjax.study import cross_validate, held_out_rms
 
+    traces = {"run_smooth": 0, "run": 0}
+
+    def counted(name, function):
+        def wrapper(*args, **kwargs):
+            traces[name] += 1  # Python runs this only while jax traces (compiled calls skip it)
+            return function(*args, **kwargs)
+
+        return wrapper
+
+    monkeypatch.setattr(fitting, "run_smooth", counted("run_smooth", fitting.run_smooth))
+    monkeypatch.setattr(fitting, "run", counted("run", fitting.run))
     tiny = Scenario(calibration_s=10.0, still_s=2.0, walk_s=20.0, max_steps=64)
     recordings, truths = jax.vmap(lambda k: simulate(tiny, key=k))(jr.split(jr.PRNGKey(12), 4))
+    targets = {"distance_m": truths.distance_m}
+    # One fit and one exact score of the whole batch compile the programs every fold then reuses.
+    fit_pdr_params(recordings, targets, ["length.tau"], params=START, scheme="gyro_only")
+    held_out_rms(recordings, targets, START, "gyro_only")
+    compiled = dict(traces)
+    assert compiled["run_smooth"] > 0 and compiled["run"] > 0
+    other_start = PdrParams(length=Power(tau=0.9))
+    fit_pdr_params(recordings, targets, ["length.tau"], params=other_start, scheme="gyro_only")
+    assert traces == compiled  # new values, same problem: no new trace
     rows = cross_validate(
         recordings,
         {"distance_m": truths.distance_m},
@@ -79,6 +99,14 @@ def test_cross_validation_scores_held_out_recordings_for_both_methods():
     )
     # The gradient fit brings the held-out distance error to a few percent (it starts at ~45 %).
     assert max(r["held_out_rms"] for r in rows if r["method"] == "gradient") < 0.1
+    # Every fold, both methods and every random candidate ran on the programs compiled above: the
+    # folds are padded to the batch's shape with rows of weight 0.
+    assert traces == compiled
+    # The padding changes nothing: fold 0's held-out score equals that of its two recordings alone.
+    held = jax.tree.map(lambda x: x[::2], recordings)
+    fitted = PdrParams(length=Power(tau=rows[0]["length.tau"]))
+    alone = held_out_rms(held, {"distance_m": truths.distance_m[::2]}, fitted, "gyro_only")
+    np.testing.assert_allclose(rows[0]["held_out_rms"], alone, rtol=1e-6)
     with pytest.raises(ValueError, match="folds"):
         cross_validate(
             recordings, {"distance_m": truths.distance_m}, ["length.tau"], folds=5, key=jr.PRNGKey(0)
