@@ -187,34 +187,45 @@ def _safe_norm(x: Array) -> Array:
     return jnp.where(nonzero, jnp.sqrt(jnp.where(nonzero, squared, 1.0)), 0.0)
 
 
-def _apply(matrix: Array, vectors: Array) -> Array:
-    """``vectors @ matrix.T`` for (N, 3) rows, as a broadcast multiply-and-sum: XLA fuses it into one
-    elementwise loop, where a 3x3 dot_general batched over sessions and Jacobian tangents is slow on CPU."""
-    return jnp.sum(matrix[None, :, :] * vectors[:, None, :], axis=-1)
+def _symmetric_times(entries, vector):
+    """``S v`` for S given by its entries (xx, yy, zz, xy, xz, yz) and v by three component arrays:
+    written out on components, so that XLA fuses it into the surrounding elementwise loop (a 3x3
+    product as a broadcast and a reduction over the small axis costs separate passes on CPU)."""
+    xx, yy, zz, xy, xz, yz = (entries[i] for i in range(6))
+    v0, v1, v2 = vector
+    return (xx * v0 + xy * v1 + xz * v2, xy * v0 + yy * v1 + yz * v2, xz * v0 + yz * v1 + zz * v2)
 
 
-def _radial_parts(params: Array, u: Array) -> tuple[Array, Array, Array, Array]:
-    """``d = u − c``, ``z = S d``, ``|z|`` and a division-safe ``|z|`` for the radial residual."""
-    centre, shape = params[:3], unpack_symmetric3(params[3:])
-    d = u - centre[None, :]
-    z = _apply(shape, d)
-    norm = _safe_norm(z)
-    return d, z, norm, jnp.where(norm > 0, norm, 1.0)
+def _radial_parts(params: Array, u: Array):
+    """Components of ``d = u − c`` and ``z = S d``, ``|z|`` and a division-safe ``|z|``, ``(T,)`` each."""
+    d = tuple(u[:, i] - params[i] for i in range(3))
+    z = _symmetric_times(params[3:], d)
+    squared = z[0] * z[0] + z[1] * z[1] + z[2] * z[2]
+    nonzero = squared > 0
+    norm = jnp.where(nonzero, jnp.sqrt(jnp.where(nonzero, squared, 1.0)), 0.0)
+    return d, z, norm, jnp.where(nonzero, norm, 1.0)
 
 
-def _radial_jacobian(params: Array, u: Array, weights: Array) -> Array:
-    """Analytic Jacobian ``(N, 9)`` of the weighted radial residual with respect to (c, S entries).
+def _radial_columns(params: Array, u: Array, weights: Array):
+    """The nine columns ``(T,)`` of the weighted radial residual's analytic Jacobian with respect to
+    (c, S entries), and ``|z|``.
 
     With ``z = S d``, ``d = u − c`` and S symmetric: ``∂|z|/∂c = −S z / |z|``,
     ``∂|z|/∂S_jj = z_j d_j / |z|`` and ``∂|z|/∂S_jk = (z_j d_k + z_k d_j) / |z|`` for j ≠ k.
     """
     d, z, norm, safe = _radial_parts(params, u)
-    shape = unpack_symmetric3(params[3:])
-    columns = [-_apply(shape, z)[:, i] for i in range(3)]
-    columns += [z[:, i] * d[:, i] for i in range(3)]
-    columns += [z[:, j] * d[:, k] + z[:, k] * d[:, j] for j, k in ((0, 1), (0, 2), (1, 2))]
     scale = jnp.where(norm > 0, weights / safe, 0.0)
-    return jnp.stack(columns, axis=-1) * scale[:, None]
+    sz = _symmetric_times(params[3:], z)
+    columns = [-sz[i] * scale for i in range(3)]
+    columns += [z[i] * d[i] * scale for i in range(3)]
+    columns += [(z[j] * d[k] + z[k] * d[j]) * scale for j, k in ((0, 1), (0, 2), (1, 2))]
+    return columns, norm
+
+
+def _radial_jacobian(params: Array, u: Array, weights: Array) -> Array:
+    """Analytic Jacobian ``(T, 9)`` of the weighted radial residual (`_radial_columns`)."""
+    columns, _ = _radial_columns(params, u, weights)
+    return jnp.stack(columns, axis=-1)
 
 
 @jax.custom_jvp
@@ -225,15 +236,15 @@ def _weighted_radial(params: Array, u: Array, weights: Array) -> Array:
 
 @_weighted_radial.defjvp
 def _weighted_radial_jvp(primals, tangents):
-    # Through the analytic Jacobian, so that the solver's 9 tangents per iteration cost elementwise
-    # passes instead of forward-mode through the norm; u̇ enters like −ċ.
+    # Through the analytic Jacobian's columns, so that the solver's 9 tangents per iteration cost one
+    # elementwise pass instead of forward-mode through the norm; u̇ enters like −ċ.
     params, u, weights = primals
     params_dot, u_dot, weights_dot = tangents
-    jacobian = _radial_jacobian(params, u, weights)
-    _, _, norm, _ = _radial_parts(params, u)
-    centre_columns = jacobian[:, :3]
-    out_dot = jnp.sum(jacobian * params_dot[None, :], axis=-1) - jnp.sum(centre_columns * u_dot, axis=-1)
-    return weights * (norm - 1.0), out_dot + weights_dot * (norm - 1.0)
+    columns, norm = _radial_columns(params, u, weights)
+    out_dot = sum(columns[i] * params_dot[i] for i in range(9))
+    out_dot = out_dot - sum(columns[i] * u_dot[:, i] for i in range(3))
+    residual = weights * (norm - 1.0)
+    return residual, out_dot + weights_dot * (norm - 1.0)
 
 
 def _radial_residuals(params: Array, args: tuple[Array, Array]) -> Array:

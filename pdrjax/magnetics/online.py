@@ -76,13 +76,28 @@ DEFAULT_GATE_PROBABILITY = 0.999
 """χ²(1) probability of the innovation gate where the filter is held under disturbances (3.3σ)."""
 
 
+def _squared_distance(bias, field):
+    """``|field − bias|²`` from the three components of each (``(3,)`` vectors or sequences of three
+    arrays of any shape): written as a sum of three products, so that the closed-form path, which
+    passes components, stays elementwise (a stack and a reduction per sigma point split its loop body
+    into dozens of separate kernels)."""
+    (b0, b1, b2), (f0, f1, f2) = bias, field
+    return (f0 - b0) ** 2 + (f1 - b1) ** 2 + (f2 - b2) ** 2
+
+
 def _squared_magnitude(bias: Array, field: Array) -> Array:
-    residual = field - bias
-    return jnp.sum(residual * residual, keepdims=True)
+    return jnp.reshape(_squared_distance(bias, field), (1,))
 
 
 def _magnitude(bias: Array, field: Array) -> Array:
     return jnp.sqrt(_squared_magnitude(bias, field))
+
+
+_COMPONENTWISE = {
+    _squared_magnitude: _squared_distance,
+    _magnitude: lambda b, f: jnp.sqrt(_squared_distance(b, f)),
+}
+"""The measurement functions of `residual_bias_model` on components, for the closed-form path."""
 
 
 def residual_bias_model(
@@ -213,6 +228,7 @@ def _closed_form_filter(
     `ukf_filter`'s to round-off (`tests/magnetics/test_online.py`).
     """
     dtype = samples.dtype
+    measurement = _COMPONENTWISE[model.measurement]
     offsets = scheme.offsets(3, dtype)
     wm, wc = scheme.weights(3, dtype)
     num_points = offsets.shape[0]
@@ -229,13 +245,12 @@ def _closed_form_filter(
         l00, l10, l11, l20, l21, l22, repaired = _cholesky3(
             *(prior if redraw else (p00, p11, p22, p01, p02, p12))
         )
-        field = jnp.stack([m0, m1, m2])
         deviations, heights = [], []
         for j in range(num_points):
             x0, x1, x2 = offsets[j, 0], offsets[j, 1], offsets[j, 2]
             d = (l00 * x0, l10 * x0 + l11 * x1, l20 * x0 + l21 * x1 + l22 * x2)
             deviations.append(d)
-            heights.append(model.measurement(jnp.stack([w0 + d[0], w1 + d[1], w2 + d[2]]), field)[0])
+            heights.append(measurement((w0 + d[0], w1 + d[1], w2 + d[2]), (m0, m1, m2)))
         predicted = sum(wm[j] * heights[j] for j in range(num_points))
         dy = [heights[j] - predicted for j in range(num_points)]
         innovation_var = sum(wc[j] * dy[j] * dy[j] for j in range(num_points)) + r

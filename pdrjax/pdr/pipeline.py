@@ -385,10 +385,13 @@ def run_schemes(
     unknown = [s for s in schemes if s not in SCHEMES]
     if unknown:
         raise ValueError(f"run_schemes: schemes must be among {SCHEMES}, got {unknown}")
+    # The calibration fit and the steps do not depend on the scheme: computed once for all of them.
     fit = fit_calibration(recording, max_calibration_samples, params.calibration)
+    steps = _detect(recording, params, max_steps)
+    dtype = recording.acc.dtype
     return {
-        scheme: _run_prepared(
-            recording, params, _prepare(recording, params, scheme, max_calibration_samples, fit), max_steps
+        scheme: _from_steps(
+            params, _prepare(recording, params, scheme, max_calibration_samples, fit), steps, dtype
         )
         for scheme in schemes
     }
@@ -402,15 +405,20 @@ def _headings(attitude: Array, field: Array, declination_rad) -> tuple[Array, Ar
     return gyro_heading, magnetic_heading(field, roll, pitch, declination_rad)
 
 
-def _run_prepared(recording: Recording, params: PdrParams, prepared: _Prepared, max_steps: int) -> PdrResult:
-    steps = params.steps.detect(recording.acc, fs=recording.fs, mask=prepared.walk, max_steps=max_steps)
+def _detect(recording: Recording, params: PdrParams, max_steps: int) -> Steps:
+    walk = recording.walk & recording.valid
+    steps = params.steps.detect(recording.acc, fs=recording.fs, mask=walk, max_steps=max_steps)
     if not is_traced(steps.num_steps) and int(steps.num_steps) == 0:
         raise ValueError(
             "run: no steps were detected during the walk; check recording.walk and the step thresholds "
             f"(steps.threshold_mps2={float(params.steps.threshold_mps2)}, "
             f"steps.min_interval_s={float(params.steps.min_interval_s)})"
         )
-    return _from_steps(params, prepared, steps, recording.acc.dtype)
+    return steps
+
+
+def _run_prepared(recording: Recording, params: PdrParams, prepared: _Prepared, max_steps: int) -> PdrResult:
+    return _from_steps(params, prepared, _detect(recording, params, max_steps), recording.acc.dtype)
 
 
 @eqx.filter_jit
