@@ -30,7 +30,7 @@ Run (from the repository root)::
     .venv/bin/python benchmarks/bench_ellipsoid.py --scipy-sessions 200   # time scipy on a subset
 
 The baselines always compute in float64 (numpy); ``--dtype`` selects pdrjax's (and the simulation's)
-precision. Target (issue): pdrjax ≥ 10× scipy's refined fits/s at equal or better accuracy.
+precision. Target (issue 16): pdrjax ≥ 30× scipy's refined fits/s at equal or better accuracy.
 """
 
 from __future__ import annotations
@@ -50,7 +50,7 @@ NOISE_UT = 0.4
 SCIPY_TOL = 1.5e-8
 SCIPY_BUDGET_S = 120.0  # fit every session with scipy if that is estimated to take less than this
 SCIPY_SUBSET = 200  # otherwise time this many
-SPEEDUP_TARGET = 10.0
+SPEEDUP_TARGET = 30.0
 ACCURACY_SLACK = 1.01  # "equal accuracy": within 1 % of scipy's statistic (both minimise the same cost)
 
 
