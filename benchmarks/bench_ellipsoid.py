@@ -1,9 +1,11 @@
 """Benchmark: batched ellipsoid calibration, pdrjax against scipy and a numpy algebraic fit.
 
-What is measured (one run, same machine, same simulated sessions for every method):
+What is measured (same machine, same simulated sessions for every method; ``--repeats`` interleaved
+rounds, default 3, each timing pdrjax, numpy and scipy once, the fastest round of each reported, and the
+load average printed):
 
 - **pdrjax**: ``jax.jit(jax.vmap(lambda m: fit_ellipsoid(m, reference_field=50.0)))`` over all sessions at
-  once. The first call (compile + run) and a second, steady-state call are timed separately
+  once. The first call (compile + run) is timed before the rounds, the steady-state calls in them
   (``jax.block_until_ready``); compile time = first − steady, refined fits/s = sessions / steady time.
 - **scipy**: ``scipy.optimize.least_squares(method="lm")``, one session at a time, on the *same* problem
   as pdrjax: the radial residual ``r_i = |S (u_i − c)| − 1`` in normalised coordinates
@@ -68,7 +70,10 @@ def _parse_args(argv: list[str] | None) -> argparse.Namespace:
     )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument(
-        "--repeats", type=int, default=1, help="steady-state pdrjax calls to time (the fastest is reported)"
+        "--repeats",
+        type=int,
+        default=3,
+        help="rounds: each times pdrjax (compiled), numpy and scipy once, interleaved; the best of each is reported",
     )
     return parser.parse_args(argv)
 
@@ -244,17 +249,22 @@ def run_scipy(readings: np.ndarray, requested: int | None) -> dict:
 # pdrjax
 
 
-def run_pdrjax(readings: jax.Array, repeats: int) -> dict:
-    """The vmapped fit on all sessions: first call (compile + run), then steady-state call(s)."""
-    fit = jax.jit(jax.vmap(lambda m: fit_ellipsoid(m, reference_field=FIELD_UT)))
+PDRJAX_FIT = jax.jit(jax.vmap(lambda m: fit_ellipsoid(m, reference_field=FIELD_UT)))
+"""The user's path: one ``jit(vmap)`` of `fit_ellipsoid` over the sessions (compiled once per shape)."""
+
+
+def compile_pdrjax(readings: jax.Array) -> float:
+    """The first call's time (compile + run)."""
     start = time.perf_counter()
-    jax.block_until_ready(fit(readings))
-    first = time.perf_counter() - start
-    steady = np.inf
-    for _ in range(max(1, repeats)):
-        start = time.perf_counter()
-        result = jax.block_until_ready(fit(readings))
-        steady = min(steady, time.perf_counter() - start)
+    jax.block_until_ready(PDRJAX_FIT(readings))
+    return time.perf_counter() - start
+
+
+def run_pdrjax(readings: jax.Array, first: float) -> dict:
+    """One steady-state call of the vmapped fit on all sessions."""
+    start = time.perf_counter()
+    result = jax.block_until_ready(PDRJAX_FIT(readings))
+    steady = time.perf_counter() - start
     return {
         "A": np.asarray(result.A, np.float64),
         "b": np.asarray(result.b, np.float64),
@@ -329,7 +339,7 @@ def _print_setup(args: argparse.Namespace) -> None:
 
 
 def _print_runs(args: argparse.Namespace, pdr: dict, sp: dict, alg: dict) -> None:
-    best_of = f" (best of {args.repeats})" if args.repeats > 1 else ""
+    best_of = f" (best of {args.repeats} interleaved rounds)" if args.repeats > 1 else ""
     steps = pdr["num_steps"]
     subset = "" if sp["timed"] == args.sessions else " (fits/s from that subset)"
     print(
@@ -345,10 +355,10 @@ def _print_runs(args: argparse.Namespace, pdr: dict, sp: dict, alg: dict) -> Non
         f"start = numpy algebraic fit"
     )
     print(
-        f"          timed {sp['timed']} of {args.sessions} sessions{subset} in {sp['seconds']:.2f} s; "
+        f"          timed {sp['timed']} of {args.sessions} sessions{subset} in {sp['seconds']:.2f} s{best_of}; "
         f"residual evaluations median {np.median(sp['nfev']):.0f}, max {sp['nfev'].max()}"
     )
-    print(f"numpy   : algebraic fit (lstsq), {alg['timed']} sessions in {alg['seconds']:.2f} s")
+    print(f"numpy   : algebraic fit (lstsq), {alg['timed']} sessions in {alg['seconds']:.2f} s{best_of}")
 
 
 def main(args: argparse.Namespace) -> None:
@@ -357,9 +367,21 @@ def main(args: argparse.Namespace) -> None:
     readings_jax, readings, A_true, b_true = simulate(args.sessions, args.samples, args.seed, dtype)
     readings64 = readings.astype(np.float64)
 
-    pdr = run_pdrjax(readings_jax, args.repeats)
-    alg = run_numpy(readings64)
-    sp = run_scipy(readings64, args.scipy_sessions)
+    # Interleaved rounds (pdrjax, numpy, scipy, then again): a change of load hits all three alike; the
+    # fastest round of each is reported. Compilation is timed apart, before the rounds.
+    first = compile_pdrjax(readings_jax)
+    best: dict[str, dict] = {}
+    for _ in range(max(1, args.repeats)):
+        for name, run in (
+            ("pdrjax", lambda: run_pdrjax(readings_jax, first)),
+            ("numpy", lambda: run_numpy(readings64)),
+            ("scipy", lambda: run_scipy(readings64, args.scipy_sessions)),
+        ):
+            result = run()
+            if name not in best or result["seconds"] < best[name]["seconds"]:
+                best[name] = result
+    pdr, alg, sp = best["pdrjax"], best["numpy"], best["scipy"]
+    print(f"load    : {os.getloadavg()[0]:.2f} (1-min load average after the rounds)")
     _print_runs(args, pdr, sp, alg)
 
     # Accuracy on the sessions every method fitted (scipy's may be a subset), then on all if they differ.
