@@ -36,22 +36,39 @@ time, in float64 NumPy, for `bench_montecarlo.py` to time against pdrjax:
 
 from __future__ import annotations
 
+import inspect
 import math
 
 import numpy as np
 import scipy.signal
 
+from pdrjax.magnetics import fit_ellipsoid
+from pdrjax.params import default_value
+from pdrjax.pdr import PdrParams
+
 __all__ = ["SCHEMES", "calibration_samples", "check", "recording_to_numpy", "run_numpy"]
 
 SCHEMES = ("uncalibrated", "initial", "online")
 
-# The PdrParams defaults (pdrjax.pdr.PdrParams()) and the fixed settings of the pipeline's building blocks.
-TAU, EXPONENT = 0.28, 0.5
-ALPHA, BETA, LAM = 0.8, 0.2, 0.35
-THRESHOLD_MPS2, WINDOW_S, MIN_INTERVAL_S, CUTOFF_HZ = 0.2, 2.0, 0.35, 3.0
-BIAS_PROCESS_STD_UT, BIAS_MEASUREMENT_STD_UT, BIAS_INITIAL_STD_UT = 0.04, 0.7, 5.0
-DECLINATION_RAD = 0.0
-MIN_THICKNESS = 0.05
+# The PdrParams defaults, read from the stage classes of pdrjax.pdr.PdrParams() as declared (never
+# restated: a changed default changes the baseline with it), and the building blocks' fixed settings.
+_DEFAULTS = PdrParams()
+
+
+def _declared(stage, *names):
+    return tuple(default_value(type(stage), n) for n in names)
+
+
+TAU, EXPONENT = _declared(_DEFAULTS.length, "tau", "exponent")
+ALPHA, BETA, LAM = _declared(_DEFAULTS.fusion, "alpha", "beta", "lam")
+THRESHOLD_MPS2, WINDOW_S, MIN_INTERVAL_S, CUTOFF_HZ = _declared(
+    _DEFAULTS.steps, "threshold_mps2", "window_s", "min_interval_s", "cutoff_hz"
+)
+BIAS_PROCESS_STD_UT, BIAS_MEASUREMENT_STD_UT, BIAS_INITIAL_STD_UT = _declared(
+    _DEFAULTS.bias_filter, "process_std_uT", "measurement_std_uT", "initial_std_uT"
+)
+(DECLINATION_RAD,) = _declared(_DEFAULTS.alignment, "declination_rad")
+MIN_THICKNESS = inspect.signature(fit_ellipsoid).parameters["min_thickness"].default
 LM_TOL, LM_MAX_ITER = 1e-6, 100  # fit_ellipsoid's float64 tolerance on the normalised parameters
 
 _PACKED_ROWS, _PACKED_COLS = (0, 1, 2, 0, 0, 1), (0, 1, 2, 1, 2, 2)

@@ -20,7 +20,7 @@ from jaxtyping import Array, ArrayLike
 
 from pdrjax._platform import is_traced
 
-__all__ = ["flatten", "get_path", "number", "require", "set_paths"]
+__all__ = ["default_value", "flatten", "get_path", "number", "require", "set_paths"]
 
 
 def _as_array(value: ArrayLike) -> Array:
@@ -30,6 +30,14 @@ def _as_array(value: ArrayLike) -> Array:
 def number(default: float):
     """A numeric Module field with this default, stored as an array."""
     return eqx.field(default=default, converter=_as_array)
+
+
+def default_value(cls, name: str):
+    """The declared default of field ``name`` of the Module class ``cls``, as the plain Python value it
+    was written as (numbers as floats: not rounded to the array dtype the instance would hold)."""
+    spec = cls.__dataclass_fields__[name]
+    value = spec.default if spec.default is not dataclasses.MISSING else spec.default_factory()
+    return value if isinstance(value, bool | int | str) else float(value)
 
 
 def require(module: eqx.Module, name: str, condition, expected: str) -> None:

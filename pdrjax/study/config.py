@@ -30,6 +30,7 @@ import equinox as eqx
 import jax.numpy as jnp
 
 from pdrjax.magnetics import ErrorRanges, ResidualBiasFilter, SpherePrior
+from pdrjax.params import default_value
 from pdrjax.pdr import (
     FUSIONS,
     GYRO_BIAS_SOURCES,
@@ -64,11 +65,7 @@ __all__ = [
 _NOISE_FIELDS = ("acc_noise_density", "gyro_noise_density", "mag_noise_std")
 
 
-def _default(cls, name: str):
-    """The library's default of ``cls.name`` (numbers as Python floats, for the schema)."""
-    spec = cls.__dataclass_fields__[name]
-    value = spec.default if spec.default is not dataclasses.MISSING else spec.default_factory()
-    return value if isinstance(value, bool | int | str) else float(value)
+_default = default_value  # the library's default of ``cls.name``, for the schema
 
 
 def _field_names(cls) -> set[str]:
