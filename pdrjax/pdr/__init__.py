@@ -5,7 +5,9 @@ one `PdrParams` tree of stage Modules: `StepDetection`, a `StepLength` (`Power`,
 `HeadingFusion` (`Eq33`, `Robust`), `pdrjax.magnetics.ResidualBiasFilter` and `Alignment` (with a
 `GyroBiasSource`: `StillPhaseMean`, `FactoryCalibrated`, `StillPhaseVectors`). Beyond the paper: `detect_disturbance`
 (per-sample magnetic disturbance tests with reasons) and `robust_heading` / `heading_filter` (a heading
-that survives them), in the pipeline as ``PdrParams(fusion=Robust())``.
+that survives them), in the pipeline as ``PdrParams(fusion=Robust())``. Presets: `PRESETS` (``paper``,
+``phone`` = `phone_params`); ``Recording.pdr_preset`` picks the one a call without parameters uses
+(`preset_params`).
 """
 
 from pdrjax.magnetics import ResidualBiasFilter as ResidualBiasFilter
