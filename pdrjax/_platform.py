@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
 import importlib.metadata
 import os
 import re
@@ -13,6 +15,27 @@ def is_traced(*values) -> bool:
     """True if any value is a JAX tracer (inside jit/vmap/grad): value checks must then be skipped and
     problems reported as data (result codes) instead of exceptions."""
     return any(isinstance(v, jax.core.Tracer) for v in values)
+
+
+def release_freed_memory() -> bool:
+    """Hand the memory the process has freed back to the OS (glibc's ``malloc_trim``); False where there
+    is no glibc (macOS, musl, Windows), where it does nothing.
+
+    XLA:CPU allocates and frees each chunk's host buffers from several pool threads, and glibc keeps what
+    each thread's arena freed for reuse: over a 400-walk Monte Carlo in chunks of 50 the peak RSS grew
+    from 1.8 to 2.9 GiB with every buffer freed (1.8 GiB with one arena, ``MALLOC_ARENA_MAX=1``).
+    Trimming after each chunk returns it.
+    """
+    name = ctypes.util.find_library("c")
+    if name is None:
+        return False
+    try:
+        trim = ctypes.CDLL(name).malloc_trim
+    except (OSError, AttributeError):
+        return False
+    trim.argtypes, trim.restype = [ctypes.c_size_t], ctypes.c_int
+    trim(0)
+    return True
 
 
 def avoid_lapack_pool_deadlock() -> str | None:

@@ -31,6 +31,7 @@ import jax.random as jr
 import numpy as np
 import pandas as pd
 
+from pdrjax._platform import release_freed_memory
 from pdrjax.evaluate import score_walk
 from pdrjax.params import flatten, set_paths
 from pdrjax.pdr import SCHEMES, PdrParams, run_schemes
@@ -348,6 +349,7 @@ def monte_carlo(
             atomic_write(path, lambda tmp, frame=frame: frame.to_csv(tmp, index=False))
         frames.append(frame)
         done += stop - start
+        release_freed_memory()  # the chunk's host buffers, freed, back to the OS (not to glibc's arenas)
         if report:
             elapsed = time.perf_counter() - started
             report(f"monte_carlo: {done}/{num_walks} walks, {elapsed:.0f} s")

@@ -73,11 +73,22 @@ def test_one_row_per_walk_scheme_and_point_with_metrics_and_provenance(small_tab
     assert table["fit_ok"].all()
 
 
-def test_results_are_deterministic_and_independent_of_the_chunking(small_table):
+def test_results_are_deterministic_and_independent_of_the_chunking(small_table, monkeypatch):
+    trims = []
+    monkeypatch.setattr(montecarlo_module, "release_freed_memory", lambda: trims.append(1) or True)
     again = monte_carlo(
         TINY, num_walks=2, chunk_size=1, grid={"pdr.fusion.alpha": [0.7, 0.9]}, seed=3, progress=False
     )
     pd.testing.assert_frame_equal(small_table[METRICS], again[METRICS])
+    assert len(trims) == 2  # freed memory handed back after every chunk (flat RSS over long runs)
+
+
+def test_release_freed_memory_trims_on_glibc_and_is_a_no_op_elsewhere():
+    import platform
+
+    from pdrjax._platform import release_freed_memory
+
+    assert release_freed_memory() is (platform.libc_ver()[0] == "glibc")
 
 
 def test_an_interrupted_run_resumes_without_repeating_work(tmp_path, monkeypatch, small_table):
