@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import ctypes
 import ctypes.util
+import functools
 import importlib.metadata
 import os
 import re
@@ -17,6 +18,20 @@ def is_traced(*values) -> bool:
     return any(isinstance(v, jax.core.Tracer) for v in values)
 
 
+@functools.cache
+def _malloc_trim():
+    """glibc's ``malloc_trim``, looked up once (``find_library`` runs a subprocess), or None."""
+    name = ctypes.util.find_library("c")
+    if name is None:
+        return None
+    try:
+        trim = ctypes.CDLL(name).malloc_trim
+    except (OSError, AttributeError):
+        return None
+    trim.argtypes, trim.restype = [ctypes.c_size_t], ctypes.c_int
+    return trim
+
+
 def release_freed_memory() -> bool:
     """Hand the memory the process has freed back to the OS (glibc's ``malloc_trim``); False where there
     is no glibc (macOS, musl, Windows), where it does nothing.
@@ -26,14 +41,9 @@ def release_freed_memory() -> bool:
     from 1.8 to 2.9 GiB with every buffer freed (1.8 GiB with one arena, ``MALLOC_ARENA_MAX=1``).
     Trimming after each chunk returns it.
     """
-    name = ctypes.util.find_library("c")
-    if name is None:
+    trim = _malloc_trim()
+    if trim is None:
         return False
-    try:
-        trim = ctypes.CDLL(name).malloc_trim
-    except (OSError, AttributeError):
-        return False
-    trim.argtypes, trim.restype = [ctypes.c_size_t], ctypes.c_int
     trim(0)
     return True
 

@@ -180,11 +180,15 @@ class EllipsoidFit(eqx.Module):
 # pieces of the fit
 
 
-def _safe_norm(x: Array) -> Array:
-    """Euclidean norm over the last axis with a finite gradient at zero (the "double where")."""
-    squared = jnp.sum(x * x, axis=-1)
+def _safe_sqrt(squared: Array) -> Array:
+    """``sqrt`` of a squared norm with a finite gradient at zero (the "double where")."""
     nonzero = squared > 0
     return jnp.where(nonzero, jnp.sqrt(jnp.where(nonzero, squared, 1.0)), 0.0)
+
+
+def _safe_norm(x: Array) -> Array:
+    """Euclidean norm over the last axis with a finite gradient at zero."""
+    return _safe_sqrt(jnp.sum(x * x, axis=-1))
 
 
 def _symmetric_times(entries, vector):
@@ -200,10 +204,8 @@ def _radial_parts(params: Array, u: Array):
     """Components of ``d = u − c`` and ``z = S d``, ``|z|`` and a division-safe ``|z|``, ``(T,)`` each."""
     d = tuple(u[:, i] - params[i] for i in range(3))
     z = _symmetric_times(params[3:], d)
-    squared = z[0] * z[0] + z[1] * z[1] + z[2] * z[2]
-    nonzero = squared > 0
-    norm = jnp.where(nonzero, jnp.sqrt(jnp.where(nonzero, squared, 1.0)), 0.0)
-    return d, z, norm, jnp.where(nonzero, norm, 1.0)
+    norm = _safe_sqrt(z[0] * z[0] + z[1] * z[1] + z[2] * z[2])
+    return d, z, norm, jnp.where(norm > 0, norm, 1.0)
 
 
 def _radial_columns(params: Array, u: Array, weights: Array):

@@ -85,18 +85,19 @@ def _squared_distance(bias, field):
     return (f0 - b0) ** 2 + (f1 - b1) ** 2 + (f2 - b2) ** 2
 
 
+def _distance(bias, field):
+    return jnp.sqrt(_squared_distance(bias, field))
+
+
 def _squared_magnitude(bias: Array, field: Array) -> Array:
     return jnp.reshape(_squared_distance(bias, field), (1,))
 
 
 def _magnitude(bias: Array, field: Array) -> Array:
-    return jnp.sqrt(_squared_magnitude(bias, field))
+    return jnp.reshape(_distance(bias, field), (1,))
 
 
-_COMPONENTWISE = {
-    _squared_magnitude: _squared_distance,
-    _magnitude: lambda b, f: jnp.sqrt(_squared_distance(b, f)),
-}
+_COMPONENTWISE = {_squared_magnitude: _squared_distance, _magnitude: _distance}
 """The measurement functions of `residual_bias_model` on components, for the closed-form path."""
 
 

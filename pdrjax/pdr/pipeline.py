@@ -465,9 +465,9 @@ def run_smooth(
     """Run the relaxed pipeline (module docstring); differentiate a loss of its output.
 
     Same schemes, parameters (default: the recording's preset), inputs and errors as `run`; the
-    stages' relaxation widths come from ``params`` (`PdrParams.hardened` reproduces `run`). ``interval_window`` (static) is how many past
-    samples the minimum-interval test looks at; it must exceed ``T_th · f_s`` (checked on concrete
-    input). ``fit`` is a precomputed `fit_calibration` of this recording (default: fitted here).
+    stages' relaxation widths come from ``params`` (`PdrParams.hardened` reproduces `run`).
+    ``interval_window`` (static) is how many past samples the minimum-interval test looks at; it must
+    exceed ``T_th · f_s`` (checked on concrete input). ``fit`` is a precomputed `fit_calibration` of this recording (default: fitted here).
     With the `Robust` fusion the heading is the disturbance-aware filter's at every sample (see `Robust`).
     """
     params = preset_params(recording) if params is None else params

@@ -54,6 +54,10 @@ DEFAULT_BOUNDS: dict[str, tuple[float, float]] = {
 others with ``bounds=``)."""
 
 
+TOLERANCE = 1e-6
+"""Levenberg–Marquardt's default rtol and atol (`fit_pdr_params`, and the folds of `cross_validate`)."""
+
+
 @dataclass(frozen=True)
 class ParameterFit:
     """Result of `fit_pdr_params`.
@@ -107,8 +111,9 @@ class _Batch(eqx.Module):
         picked = jax.tree.map(lambda x: x[index], (self.recordings, self.fits, self.distance_m, self.end_m))
         return _Batch(*picked, weight=jnp.asarray(weight) * self.weight[index])
 
-    def num_residuals(self) -> float:
-        return float(jnp.sum(self.weight)) * (1 if self.end_m is None else 3)
+    def num_residuals(self) -> Array:
+        """How many residuals the real (weight-1) recordings contribute."""
+        return jnp.sum(self.weight) * (1 if self.end_m is None else 3)
 
     def residuals(self, distance_m: Array, end_m: Array) -> Array:
         """The stacked, weighted residuals of the module docstring for estimates ``(R,)``, ``(R, 2)``."""
@@ -121,7 +126,7 @@ class _Batch(eqx.Module):
 def _batch(
     recordings: Recording, targets: Mapping[str, jax.Array], calibration: Calibration, caller: str
 ) -> _Batch:
-    """Check the targets, fit the calibrations once (unless given) and weigh every recording 1."""
+    """Check the targets, fit the calibrations once and weigh every recording 1."""
     num = int(np.shape(recordings.acc)[0]) if np.ndim(recordings.acc) == 3 else -1
     if num < 1:
         raise ValueError(f"{caller}: recordings must be a batch (R, T, 3); stack single recordings")
@@ -175,6 +180,8 @@ def _problem_jacobian(problem: _Problem, z, args):
 
 
 def _bounds(names, bounds, dtype, caller):
+    """``(bounds by name, lo, hi)`` for ``names``, `DEFAULT_BOUNDS` overridden by ``bounds``; a ValueError
+    from ``caller`` for an unknown name."""
     bounds = {**DEFAULT_BOUNDS, **(bounds or {})}
     unknown = [n for n in names if n not in bounds]
     if not names or unknown:
@@ -185,10 +192,11 @@ def _bounds(names, bounds, dtype, caller):
 
 
 def _fit(
-    batch: _Batch, names, params: PdrParams, bounds, scheme: str, max_steps: int, rtol: float, atol: float
+    batch: _Batch, names, params: PdrParams, limits, scheme: str, max_steps: int, rtol: float, atol: float
 ) -> ParameterFit:
+    """`fit_pdr_params` on a checked batch; ``limits`` from `_bounds`."""
     dtype = batch.recordings.acc.dtype
-    bounds, lo, hi = _bounds(names, bounds, dtype, "fit_pdr_params")
+    bounds, lo, hi = limits
     start = jnp.asarray([float(get_path(params, n)) for n in names], dtype)
     if bool(jnp.any((start <= lo) | (start >= hi))):
         raise ValueError(
@@ -208,7 +216,7 @@ def _fit(
     # dp/dz of the bounded map; J_p = J_z / (dp/dz) column by column.
     slope = (hi - lo) * jax.nn.sigmoid(z) * (1 - jax.nn.sigmoid(z))
     jacobian = jacobian_z / jnp.where(slope > 0, slope, jnp.inf)[None, :]
-    count = batch.num_residuals()  # padding rows have weight 0: residual and Jacobian rows 0
+    count = float(batch.num_residuals())  # padding rows have weight 0: residual and Jacobian rows 0
     dof = count - len(names)
     sigma2 = jnp.sum(r**2) / dof if dof > 0 else jnp.nan
     curvature = jacobian.T @ jacobian
@@ -237,8 +245,8 @@ def fit_pdr_params(
     bounds: Mapping[str, tuple[float, float]] | None = None,
     scheme: str = "online",
     max_steps: int = 50,
-    rtol: float = 1e-6,
-    atol: float = 1e-6,
+    rtol: float = TOLERANCE,
+    atol: float = TOLERANCE,
 ) -> ParameterFit:
     """Fit ``names`` of `PdrParams` to a batch of recordings (leading axis: recordings).
 
@@ -261,9 +269,9 @@ def fit_pdr_params(
     """
     params = preset_params(recordings) if params is None else params
     names = list(names)
-    _bounds(names, bounds, recordings.acc.dtype, "fit_pdr_params")
+    limits = _bounds(names, bounds, recordings.acc.dtype, "fit_pdr_params")  # before the calibration fits
     batch = _batch(recordings, targets, params.calibration, "fit_pdr_params")
-    return _fit(batch, names, params, bounds, scheme, max_steps, rtol, atol)
+    return _fit(batch, names, params, limits, scheme, max_steps, rtol, atol)
 
 
 def _strong(params: PdrParams, dtype) -> PdrParams:
@@ -285,8 +293,7 @@ def _exact_rms_jit(batch: _Batch, params: PdrParams, scheme: str):
     last = jnp.maximum(results.steps.num_steps - 1, 0)
     final = jnp.take_along_axis(results.positions_m, last[:, None, None], axis=1)[:, 0]
     r = batch.residuals(jnp.sum(results.lengths_m, axis=-1), final)
-    count = jnp.sum(batch.weight) * (1 if batch.end_m is None else 3)
-    return jnp.sqrt(jnp.sum(r**2) / count)
+    return jnp.sqrt(jnp.sum(r**2) / batch.num_residuals())
 
 
 def _goals(targets: Mapping[str, jax.Array]) -> dict:
@@ -305,10 +312,11 @@ def held_out_rms(
     )
 
 
-def _random_search(batch: _Batch, names, key, num_samples: int, params: PdrParams, bounds, scheme: str):
+def _random_search(batch: _Batch, names, key, num_samples: int, params: PdrParams, limits, scheme: str):
+    """`random_search` on a checked batch; ``limits`` from `_bounds`."""
     if num_samples < 1:
         raise ValueError(f"random_search: num_samples must be ≥ 1, got {num_samples}")
-    _, lo, hi = _bounds(names, bounds, batch.recordings.acc.dtype, "random_search")
+    _, lo, hi = limits
     draws = lo[None, :] + (hi - lo)[None, :] * jax.random.uniform(key, (num_samples, len(names)), lo.dtype)
     # One compiled exact score for every candidate: only the values change.
     scores = np.array([float(_exact_rms(batch, _set_params(params, names, v), scheme)) for v in draws])
@@ -331,9 +339,9 @@ def random_search(
     returns the best `PdrParams` and its training RMS (``num_samples`` pipeline evaluations)."""
     params = preset_params(recordings) if params is None else params
     names = list(names)
-    _bounds(names, bounds, recordings.acc.dtype, "random_search")
+    limits = _bounds(names, bounds, recordings.acc.dtype, "random_search")
     batch = _batch(recordings, _goals(targets), params.calibration, "random_search")
-    return _random_search(batch, names, key, num_samples, params, bounds, scheme)
+    return _random_search(batch, names, key, num_samples, params, limits, scheme)
 
 
 def cross_validate(
@@ -367,17 +375,17 @@ def cross_validate(
         raise ValueError(
             f"cross_validate: folds must lie in [2, {num}] (the number of recordings), got {folds}"
         )
-    _bounds(names, None, recordings.acc.dtype, "cross_validate")
+    limits = _bounds(names, None, recordings.acc.dtype, "cross_validate")
     whole = _batch(recordings, _goals(targets), params.calibration, "cross_validate")
     index = np.arange(num)
     rows = []
     for fold in range(folds):
         test, train = index[index % folds == fold], index[index % folds != fold]
         train_batch, test_batch = whole.take(train, num), whole.take(test, num)
-        fit = _fit(train_batch, names, params, None, scheme, max_steps, 1e-6, 1e-6)
+        fit = _fit(train_batch, names, params, limits, scheme, max_steps, TOLERANCE, TOLERANCE)
         budget = random_samples or max(1, fit.num_steps * (1 + len(names)))
         searched, searched_rms = _random_search(
-            train_batch, names, jax.random.fold_in(key, fold), budget, params, None, scheme
+            train_batch, names, jax.random.fold_in(key, fold), budget, params, limits, scheme
         )
         for method, fitted, train_rms, evaluations in [
             # Both training scores with the exact pipeline, like the held-out ones (fit.residual_rms

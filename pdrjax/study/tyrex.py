@@ -13,8 +13,8 @@ Estimators: the references (`pdrjax.evaluate.REFERENCE_ESTIMATORS`: Android's ro
 x-io's Fusion AHRS ``fus_ell`` and ``fus_rej``, gyroscope-only ``gyro``) and pdrjax's
 (`pdrjax.evaluate.PDRJAX_ESTIMATORS`: ``pdrjax_robust``, ``pdrjax_no_detection``), each with its own
 settings (see `pdrjax.evaluate.estimators`); pdrjax's align with the ``pdr`` preset's `Alignment` (the
-experiment selects ``pdr=phone``: on walks without a still phase its gyro bias is zero). The Fusion rows need ``imufusion`` (``pip install
-'pdrjax[eval]'``).
+experiment selects ``pdr=phone``: on walks without a still phase its gyro bias is zero). The Fusion rows
+need ``imufusion`` (``pip install 'pdrjax[eval]'``).
 
 Table: one row per walk × estimator (walk, method, calib, n and the `pdrjax.evaluate.HeadingScore`
 columns in degrees: ``offset``, ``rmse``/``max`` after it, ``*_start`` with the offset of the first
