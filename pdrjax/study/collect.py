@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from pdrjax.study.files import atomic_write
+from pdrjax.study.files import atomic_write, damage, damaged_files
 from pdrjax.study.summary import summarize
 
 __all__ = ["collect", "collect_summary", "main"]
@@ -22,12 +22,27 @@ def collect(directory: str | Path) -> pd.DataFrame:
     """Concatenate every finished ``results.csv`` under ``directory``, with a ``job`` column (the job's
     directory relative to ``directory``). Unfinished jobs (chunks only, no ``results.csv``) are left out.
 
+    Every ``results.csv`` and every Monte Carlo chunk under ``directory`` must prove whole (its checksum
+    sidecar, `pdrjax.study.files`): a table merged from a truncated or corrupted file would be silently
+    short.
+
     Raises:
         FileNotFoundError: ``directory`` does not exist or holds no finished results.
+        ValueError: a results table or chunk is damaged or has no sidecar (each named, with the reason).
     """
     directory = Path(directory)
     if not directory.is_dir():
         raise FileNotFoundError(f"collect: {directory} is not a directory")
+    damaged = damaged_files(directory, recursive=True)
+    for path in [*directory.rglob("results.csv"), *directory.rglob("chunks/walks-*.csv")]:
+        if path not in damaged and (reason := damage(path)) is not None:
+            damaged[path] = reason
+    if damaged:
+        listed = "; ".join(f"{path.relative_to(directory)}: {why}" for path, why in sorted(damaged.items()))
+        raise ValueError(
+            f"collect: {len(damaged)} damaged file(s) under {directory}: {listed}. Rerun each job's command "
+            "(it recomputes only what is damaged), then collect again"
+        )
     frames = []
     for path in sorted(directory.rglob("results.csv")):
         frame = pd.read_csv(path)

@@ -34,6 +34,7 @@ from pdrjax import geometry
 from pdrjax.pdr import FactoryCalibrated, PdrParams, Robust, fit_calibration, no_detection, robust_heading
 from pdrjax.sim import Scenario, field_disturbance, simulate
 from pdrjax.study.config import Config, build
+from pdrjax.study.files import check_path, damage, log_damage
 from pdrjax.study.montecarlo import parameter_columns
 from pdrjax.study.provenance import provenance
 from pdrjax.study.tasks import TaskOutput, real_data_output, register_task, write_table
@@ -107,7 +108,13 @@ def disturbance_mc_task(config: Config, out_dir: Path, *, progress: bool = True)
     partial = out_dir / "walks.partial.csv"
 
     def compute() -> pd.DataFrame:
-        rows = pd.read_csv(partial).to_dict("records") if partial.exists() else []
+        rows = []
+        if partial.exists() or check_path(partial).exists():
+            reason = damage(partial)
+            if reason is None:
+                rows = pd.read_csv(partial).to_dict("records")
+            else:
+                log_damage(partial, reason, "running its walks again")
         for k in range(len(rows), study.num_walks):
             start = time.perf_counter()
             rows.append(one_walk(scenario, params, study.seed + k, study.truth_deg))
@@ -119,6 +126,7 @@ def disturbance_mc_task(config: Config, out_dir: Path, *, progress: bool = True)
         for name, value in parameter_columns(scenario, params).items():
             table[name] = value
         partial.unlink(missing_ok=True)
+        check_path(partial).unlink(missing_ok=True)
         return table
 
     def summarise(table: pd.DataFrame):

@@ -39,7 +39,7 @@ from pdrjax.params import set_paths
 from pdrjax.pdr import PdrParams, run_schemes
 from pdrjax.sim import distort_recording
 from pdrjax.study.config import Config, build_params
-from pdrjax.study.files import atomic_write
+from pdrjax.study.files import check_path, damage, write_checked
 from pdrjax.study.fitting import cross_validate, fit_pdr_params
 from pdrjax.study.summary import frame_markdown
 from pdrjax.study.tasks import TaskOutput, real_data_output, register_task, require_path, write_table
@@ -52,6 +52,7 @@ __all__ = [
     "ipin_fit_task",
     "ipin_logs",
     "ipin_params",
+    "read_fit_json",
     "route_of",
     "summary_table",
 ]
@@ -72,10 +73,41 @@ def ipin_logs(directory: Path) -> list[Path]:
 def ipin_params(config: Config) -> PdrParams:
     """The pipeline of ``config.pdr``, with the values of ``study.fit_json`` set when given."""
     params = build_params(config.pdr)
-    if config.study.fit_json:
-        values = json.loads(Path(config.study.fit_json).read_text())["values"]
-        params = set_paths(params, values)
-    return params
+    if not config.study.fit_json:
+        return params
+    path = Path(config.study.fit_json)
+    values = read_fit_json(path)
+    try:
+        return set_paths(params, values)
+    except ValueError as error:
+        raise ValueError(
+            f"study.fit_json {path} does not match the composed pdr parameters ({error}); compose "
+            "the pdr settings the fit was made with (the fit's study.json records them)"
+        ) from None
+
+
+def read_fit_json(path: str | Path) -> dict[str, float]:
+    """The fitted ``values`` (``{parameter path: value}``) of a ``fit.json`` the fit task wrote.
+
+    Raises:
+        ValueError: the file is missing, is not whole (its checksum sidecar, when there, disagrees), is not
+            JSON, or has no ``values`` mapping of numbers; the message names the file.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise ValueError(
+            f"study.fit_json {path} does not exist (the fit task writes fit.json in its output folder)"
+        )
+    reason = damage(path) if check_path(path).exists() else None
+    if reason is not None:
+        raise ValueError(f"study.fit_json {path} is damaged: {reason}; run the fit task again to rewrite it")
+    try:
+        values = json.loads(path.read_text())["values"]
+        return {str(name): float(value) for name, value in values.items()}
+    except (ValueError, KeyError, TypeError, AttributeError, UnicodeDecodeError):
+        raise ValueError(
+            f'study.fit_json {path} is not a fit.json: expected JSON with "values": {{parameter path: number}}'
+        ) from None
 
 
 def evaluate_ipin(
@@ -234,7 +266,7 @@ def ipin_fit_task(config: Config, out_dir: Path, *, progress: bool = True) -> Ta
             "at_bound": list(fit.at_bound),
             "logs": [p.name for p in paths],
         }
-        atomic_write(out_dir / "fit.json", lambda tmp: tmp.write_text(json.dumps(result, indent=2)))
+        write_checked(out_dir / "fit.json", lambda tmp: tmp.write_text(json.dumps(result, indent=2)))
         all_logs = {"fold": -1, "method": "all logs", "train_rms": fit.residual_rms, **fit.values}
         return pd.DataFrame([*rows, all_logs])
 

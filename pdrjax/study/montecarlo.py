@@ -9,9 +9,12 @@ truth (`pdrjax.evaluate.score_walk`). One row per walk × scheme × parameter po
   `Scenario` fields, dotted for nested ones such as ``sim.sensors.gyro_noise_density``, ``magnetics.``
   names `ErrorRanges` fields). All values are traced: a grid never recompiles. The `PdrParams` points of one scenario are vmapped in-process beside the walks.
 - **Chunks** of ``chunk_size`` walks bound the memory; with ``out_dir`` each finished chunk is written
-  atomically (temporary file, then rename) to ``out_dir/chunks/``, so an interrupted run keeps what it
-  finished, and a rerun with the same configuration loads those chunks and computes only the rest. A
-  directory holding another configuration's results is refused.
+  atomically (temporary file, then rename) to ``out_dir/chunks/`` with a checksum sidecar
+  (`pdrjax.study.files.write_checked`: size, SHA-256, row count, configuration hash), so an interrupted
+  run keeps what it finished, and a rerun with the same configuration loads the chunks that prove whole
+  and computes only the rest: a chunk that is missing, truncated, corrupted or without its sidecar is
+  computed again, with a logged warning naming it. A directory holding another configuration's results
+  (``study.json`` or a chunk's sidecar says so) is refused; a damaged ``study.json`` is written again.
 """
 
 from __future__ import annotations
@@ -36,13 +39,14 @@ from pdrjax.evaluate import score_walk
 from pdrjax.params import flatten, set_paths
 from pdrjax.pdr import SCHEMES, PdrParams, run_schemes
 from pdrjax.sim import Scenario, simulate
-from pdrjax.study.files import atomic_write
+from pdrjax.study.files import check_path, damage, log_damage, read_check, write_checked
 from pdrjax.study.provenance import provenance
 
 __all__ = [
     "GRID_GROUPS",
     "KeptWalk",
     "apply_point",
+    "config_hash",
     "describe",
     "grid_points",
     "monte_carlo",
@@ -184,7 +188,7 @@ def _tree_digest(tree) -> str:
     return digest.hexdigest()[:16]
 
 
-def _config_hash(description: Mapping) -> str:
+def config_hash(description: Mapping) -> str:
     return hashlib.sha256(json.dumps(description, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
@@ -201,23 +205,52 @@ def describe(scenario, params, schemes, grid, num_walks, seed, config) -> dict:
     }
 
 
+def _refuse_other_configuration(out_dir: Path, where: str, stored: object, digest: str) -> None:
+    raise ValueError(
+        f"monte_carlo: {out_dir} holds results of another configuration ({where} has hash {stored} vs "
+        f"{digest}); use a new out_dir or delete it"
+    )
+
+
 def prepare_out_dir(out_dir: Path, description: Mapping) -> Path:
+    """Create ``out_dir`` and its ``chunks/`` for the study ``description`` and return ``chunks/``.
+
+    Writes ``study.json`` (hash, description, provenance, checksummed) unless a whole one of this
+    configuration is there; refuses a folder whose ``study.json`` names another configuration, and writes
+    a damaged one again (logged)."""
     out_dir.mkdir(parents=True, exist_ok=True)
     chunks = out_dir / "chunks"
     chunks.mkdir(exist_ok=True)
     meta_path = out_dir / "study.json"
-    digest = _config_hash(description)
-    if meta_path.exists():
-        stored = json.loads(meta_path.read_text())
-        if stored.get("config_hash") != digest:
-            raise ValueError(
-                f"monte_carlo: {out_dir} holds results of another configuration (hash {stored.get('config_hash')}"
-                f" vs {digest}); use a new out_dir or delete it"
-            )
-    else:
-        meta = {"config_hash": digest, "description": description, **provenance()}
-        atomic_write(meta_path, lambda tmp: tmp.write_text(json.dumps(meta, indent=2, default=str)))
+    digest = config_hash(description)
+    if meta_path.exists() or check_path(meta_path).exists():
+        try:
+            stored = json.loads(meta_path.read_text()).get("config_hash")
+        except (OSError, ValueError, AttributeError):
+            stored = None  # unreadable: damaged, judged below
+        if stored is not None and stored != digest:
+            _refuse_other_configuration(out_dir, "study.json", stored, digest)
+        reason = damage(meta_path) or (None if stored == digest else "it names no configuration hash")
+        if reason is None:
+            return chunks
+        log_damage(meta_path, reason, "writing it again (every chunk is checked against the configuration)")
+    meta = {"config_hash": digest, "description": description, **provenance()}
+    write_checked(meta_path, lambda tmp: tmp.write_text(json.dumps(meta, indent=2, default=str)))
     return chunks
+
+
+def _chunk_is_whole(path: Path, rows: int, digest: str, out_dir: Path) -> bool:
+    """Whether a chunk on disk can be loaded: whole (size, checksum and row count as written) and of this
+    configuration. Another configuration's chunk is refused; a damaged one is logged (and recomputed)."""
+    if not path.exists() and not check_path(path).exists():
+        return False
+    stored = (read_check(path) or {}).get("config_hash")
+    if stored is not None and stored != digest:
+        _refuse_other_configuration(out_dir, check_path(path).name, stored, digest)
+    reason = damage(path, rows=rows, extra={"config_hash": digest})
+    if reason is not None:
+        log_damage(path, reason, "computing its walks again")
+    return reason is None
 
 
 def monte_carlo(
@@ -282,6 +315,7 @@ def monte_carlo(
     report = (lambda msg: print(msg, file=sys.stderr, flush=True)) if progress is True else progress
     description = describe(scenario, params, schemes, grid, num_walks, seed, config)
     chunk_dir = None if out_dir is None else prepare_out_dir(Path(out_dir), description)
+    digest = config_hash(description)
 
     # Points that share a scenario are vmapped together: (scenario, stacked PdrParams, point indices).
     by_scenario: dict[tuple, list[int]] = {}
@@ -301,7 +335,8 @@ def monte_carlo(
     for start in range(0, num_walks, chunk_size):
         stop = min(start + chunk_size, num_walks)
         path = None if chunk_dir is None else chunk_dir / f"walks-{start:07d}-{stop:07d}.csv"
-        cached = path is not None and path.exists()
+        expected_rows = (stop - start) * len(schemes) * len(points)
+        cached = path is not None and _chunk_is_whole(path, expected_rows, digest, Path(out_dir))
         wanted = [w for w in keep if start <= w < stop]
         if cached:
             frames.append(pd.read_csv(path))
@@ -346,7 +381,12 @@ def monte_carlo(
         for name, value in {**config, **info}.items():
             frame[name] = value
         if path is not None:
-            atomic_write(path, lambda tmp, frame=frame: frame.to_csv(tmp, index=False))
+            write_checked(
+                path,
+                lambda tmp, frame=frame: frame.to_csv(tmp, index=False),
+                rows=len(frame),
+                extra={"config_hash": digest},
+            )
         frames.append(frame)
         done += stop - start
         release_freed_memory()  # the chunk's host buffers, freed, back to the OS (not to glibc's arenas)

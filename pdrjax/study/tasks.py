@@ -7,8 +7,11 @@ output folders, resume and provenance reach every task alike.
 
 Every task writes, atomically (a temporary file, then a rename), at least ``results.csv`` (its tidy
 table), ``summary.csv``, ``table.md`` and ``study.json`` (the configuration hash, the configuration and
-the provenance) to ``out_dir``; a rerun of a finished task in the same folder loads its results and
-recomputes nothing (figures already drawn are not drawn again).
+the provenance) to ``out_dir``; tables and ``study.json`` get a checksum sidecar
+(`pdrjax.study.files.write_checked`). A rerun of a finished task in the same folder loads its results
+and recomputes nothing (figures already drawn are not drawn again), unless ``results.csv`` or another
+checksummed file of the folder (a side table, ``fit.json``) is not whole: then the task runs again, with a
+logged warning naming the file (a Monte Carlo recomputes only its damaged chunks).
 """
 
 from __future__ import annotations
@@ -26,7 +29,7 @@ import pandas as pd
 
 from pdrjax.study import figures
 from pdrjax.study.config import Config, build, flatten_settings
-from pdrjax.study.files import atomic_write
+from pdrjax.study.files import atomic_write, check_path, damage, damaged_files, log_damage, write_checked
 from pdrjax.study.montecarlo import KeptWalk, describe, monte_carlo, prepare_out_dir
 from pdrjax.study.provenance import provenance
 from pdrjax.study.summary import PAPER_CLOSED_LOOP_PERCENT, summarize, table_markdown
@@ -122,18 +125,27 @@ def require_path(config: Config, task: str, hint: str) -> Path:
 
 
 def write_table(frame: pd.DataFrame, path: Path) -> Path:
-    """A table as CSV, atomically."""
-    return atomic_write(path, lambda tmp: frame.to_csv(tmp, index=False))
+    """A table as CSV, atomically, with its checksum sidecar (`pdrjax.study.files.write_checked`)."""
+    return write_checked(path, lambda tmp: frame.to_csv(tmp, index=False), rows=len(frame))
 
 
 def finished(out_dir: Path, description: dict) -> pd.DataFrame | None:
     """The results table of a finished task with this description in ``out_dir``, or None.
 
     The first call writes ``study.json`` (hash, description, provenance); a folder that holds another
-    configuration's results is refused (`pdrjax.study.montecarlo.prepare_out_dir`)."""
+    configuration's results is refused (`pdrjax.study.montecarlo.prepare_out_dir`). None, with a logged
+    warning, when ``results.csv`` or another checksummed file of ``out_dir`` is not whole."""
     prepare_out_dir(out_dir, description)
     results = out_dir / "results.csv"
-    return pd.read_csv(results) if results.exists() else None
+    if not results.exists() and not check_path(results).exists():
+        return None
+    damaged = damaged_files(out_dir)
+    reason = damage(results)
+    if reason is not None:
+        damaged = {results: reason, **damaged}
+    for path, why in damaged.items():
+        log_damage(path, why, "running the task again")
+    return None if damaged else pd.read_csv(results)
 
 
 def _describe_config(config: Config) -> dict:

@@ -12,6 +12,7 @@ from hydra import initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
 
 from pdrjax.study import TASKS, Config, build, collect, compose, run_task
+from pdrjax.study import montecarlo as montecarlo_module
 from pdrjax.study.compose import CONFIG_DIR, register_schema
 
 EXPERIMENTS = sorted(p.stem for p in (CONFIG_DIR / "experiment").glob("*.yaml"))
@@ -120,7 +121,7 @@ def _run(args, cwd):
     )
 
 
-def test_end_to_end_multirun_writes_tables_and_figures_and_a_rerun_skips(tmp_path):
+def test_end_to_end_multirun_writes_tables_and_figures_and_a_rerun_skips(tmp_path, monkeypatch, caplog):
     """One process of the entry point: a two-point multirun (the basic launcher runs the jobs in turn
     in this process, so the pipeline compiles once), then the same task resumed in-process."""
     sweep = tmp_path / "sweep"
@@ -166,3 +167,17 @@ def test_end_to_end_multirun_writes_tables_and_figures_and_a_rerun_skips(tmp_pat
     # Resume: the finished job is loaded, not recomputed.
     again = run_task(compose([*point, "pdr.fusion.alpha=0.7"]), jobs[0], progress=False)
     assert again.skipped and len(again.table) == len(table)
+    # A results.csv cut short is not trusted: the table is made again from the (whole) chunks, nothing
+    # is simulated, and the log names the file.
+    results = jobs[0] / "results.csv"
+    results.write_bytes(results.read_bytes()[: results.stat().st_size // 2])
+
+    def no_simulation(*args):
+        raise AssertionError("a whole chunk was simulated again")
+
+    monkeypatch.setattr(montecarlo_module, "_simulate_batch", no_simulation)
+    with caplog.at_level("WARNING", logger="pdrjax.study"):
+        repaired = run_task(compose([*point, "pdr.fusion.alpha=0.7"]), jobs[0], progress=False)
+    assert not repaired.skipped
+    assert any(f"{results} is damaged: it has" in r.getMessage() for r in caplog.records), caplog.text
+    pd.testing.assert_frame_equal(pd.read_csv(results), table)

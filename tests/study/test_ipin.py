@@ -23,7 +23,14 @@ from pdrjax.pdr import (
 )
 from pdrjax.study import compose
 from pdrjax.study.config import build_params
-from pdrjax.study.ipin import interleave_by_route, ipin_eval_task, ipin_fit_task, ipin_params, route_of
+from pdrjax.study.ipin import (
+    interleave_by_route,
+    ipin_eval_task,
+    ipin_fit_task,
+    ipin_params,
+    read_fit_json,
+    route_of,
+)
 
 LOGS = DATA / "ipin2023_track3"
 ONE_LOG = ["experiment=ipin_eval", f"data.path={LOGS}", "data.fs=25.0"]
@@ -47,7 +54,10 @@ def test_params_from_the_phone_preset_a_fit_and_overrides(tmp_path):
     params = ipin_params(compose(eq33))
     assert float(params.length.tau) == 0.5 and float(params.fusion.alpha) == 0.7
     assert float(params.fusion.beta) == pytest.approx(0.3)
-    with pytest.raises(ValueError, match=r"'fusion\.alpha': Robust has no field 'alpha'"):
+    with pytest.raises(
+        ValueError,
+        match=r"fit\.json does not match the composed pdr parameters \('fusion\.alpha': Robust has no field 'alpha'",
+    ):
         ipin_params(compose([*ONE_LOG, f"study.fit_json={saved}"]))
     assert isinstance(ipin_params(compose(ONE_LOG)).fusion, Robust)  # configs/pdr/phone.yaml
     assert float(params.steps.threshold_mps2) == pytest.approx(0.6)  # configs/pdr/phone.yaml
@@ -165,3 +175,38 @@ def test_fit_task_scores_each_fold_held_out_and_writes_fit_json(tmp_path, monkey
     assert np.isfinite(held_out.closed_loop_percent).all()
     assert json.loads((tmp_path / "fit.json").read_text())["values"] == {"length.tau": 0.45}
     assert "held-out routes, parameters from the gradient fit" in out.markdown
+    assert ipin_fit_task(config, tmp_path, progress=False).skipped
+    # A side file that is not whole (here the held-out table, cut short) makes the task run again.
+    held = tmp_path / "held_out_landmarks.csv"
+    held.write_bytes(held.read_bytes()[:100])
+    again = ipin_fit_task(config, tmp_path, progress=False)
+    assert not again.skipped and len(pd.read_csv(held)) == len(held_out)
+    # fit.json, read by ipin_eval's study.fit_json: a damaged one is refused, naming it.
+    assert read_fit_json(tmp_path / "fit.json") == {"length.tau": 0.45}
+    saved = tmp_path / "fit.json"
+    saved.write_text(saved.read_text().replace("0.45", "0.54"))
+    with pytest.raises(
+        ValueError, match=r"study\.fit_json .*fit\.json is damaged: its contents changed.*fit task"
+    ):
+        read_fit_json(saved)
+
+
+def test_fit_json_errors_name_the_file_and_what_is_expected(tmp_path):
+    with pytest.raises(ValueError, match=r"study\.fit_json .*nothing\.json does not exist"):
+        read_fit_json(tmp_path / "nothing.json")
+    for text in (
+        '{"values": {"length.tau": 0.4',
+        '{"tau": 0.4}',
+        '{"values": {"length.tau": "long"}}',
+        "[1]",
+    ):
+        (tmp_path / "fit.json").write_text(text)  # hand-written (no sidecar): parsed, not checksummed
+        with pytest.raises(ValueError, match=r'fit\.json is not a fit\.json: expected JSON with "values"'):
+            read_fit_json(tmp_path / "fit.json")
+    (tmp_path / "fit.json").write_text('{"values": {"length.tau": 0.4}}')
+    assert read_fit_json(tmp_path / "fit.json") == {"length.tau": 0.4}
+    (tmp_path / "typo.json").write_text('{"values": {"lenght.tau": 0.4}}')
+    with pytest.raises(
+        ValueError, match=r"typo\.json does not match the composed pdr parameters \('lenght\.tau'"
+    ):
+        ipin_params(compose([*ONE_LOG, f"study.fit_json={tmp_path / 'typo.json'}"]))

@@ -17,6 +17,7 @@ from pdrjax.study import (
     table_markdown,
 )
 from pdrjax.study import montecarlo as montecarlo_module
+from pdrjax.study.tasks import write_table
 
 TINY = Scenario(calibration_s=10.0, still_s=2.0, walk_s=20.0, max_steps=64)
 METRICS = ["closed_loop_percent", "final_error_m", "ate_m", "heading_rmse_rad", "step_f1"]
@@ -132,6 +133,63 @@ def test_an_interrupted_run_resumes_without_repeating_work(tmp_path, monkeypatch
         monte_carlo(TINY, progress=False, **{**kwargs, "seed": 4})
 
 
+def test_damaged_chunks_are_computed_again_and_the_table_equals_an_uninterrupted_run(
+    tmp_path, monkeypatch, small_table, caplog
+):
+    """Chunks cut short, corrupted in place, deleted, or left without their sidecar: the rerun recomputes
+    exactly those (a logged warning names each) and the table equals the uninterrupted run's."""
+    calls = []
+    original = montecarlo_module._simulate_batch
+    monkeypatch.setattr(
+        montecarlo_module,
+        "_simulate_batch",
+        lambda s, keys: calls.append(int(keys[0][1])) or original(s, keys),
+    )
+    kwargs = dict(num_walks=2, chunk_size=1, grid={"pdr.fusion.alpha": [0.7, 0.9]}, seed=3, out_dir=tmp_path)
+    monte_carlo(TINY, progress=False, **kwargs)
+    first, second = sorted((tmp_path / "chunks").glob("walks-*.csv"))
+    assert (tmp_path / "chunks" / f"{first.name}.check.json").exists()
+    keys = [int(k[1]) for k in montecarlo_module.walk_keys(3, 0, 2)]
+
+    def rerun():
+        calls.clear()
+        caplog.clear()
+        with caplog.at_level("WARNING", logger="pdrjax.study"):
+            table = monte_carlo(TINY, progress=False, **kwargs)
+        pd.testing.assert_frame_equal(table[METRICS], small_table[METRICS], check_exact=False, rtol=1e-12)
+        return [r.getMessage() for r in caplog.records]
+
+    data = first.read_bytes()
+    first.write_bytes(data[: len(data) // 2])  # cut to half its bytes
+    corrupted = bytearray(second.read_bytes())
+    corrupted[len(corrupted) // 2] ^= 0x01  # one bit, same size
+    second.write_bytes(bytes(corrupted))
+    messages = rerun()
+    assert sorted(calls) == sorted(keys)
+    assert any(first.name in m and "bytes where" in m for m in messages), messages
+    assert any(second.name in m and "SHA-256 mismatch" in m for m in messages), messages
+
+    first.unlink()  # deleted, its sidecar left behind
+    (tmp_path / "chunks" / f"{second.name}.check.json").unlink()  # a write that did not finish
+    messages = rerun()
+    assert sorted(calls) == sorted(keys)
+    assert any(first.name in m and "missing" in m for m in messages), messages
+    assert any(second.name in m and "no checksum file" in m for m in messages), messages
+
+    # A damaged study.json is written again; the whole chunks of this configuration are kept.
+    (tmp_path / "study.json").write_text('{"config_ha')
+    messages = rerun()
+    assert calls == [] and any("study.json is damaged" in m for m in messages), messages
+    assert messages == [m for m in messages if "study.json" in m]
+    assert rerun() == [] and calls == []  # now whole: nothing recomputed, nothing said
+
+    # A chunk whose sidecar names another configuration is refused, never overwritten.
+    sidecar = tmp_path / "chunks" / f"{first.name}.check.json"
+    sidecar.write_text(sidecar.read_text().replace('"config_hash": "', '"config_hash": "x'))
+    with pytest.raises(ValueError, match=rf"another configuration \({first.name}.check.json has hash x"):
+        monte_carlo(TINY, progress=False, **kwargs)
+
+
 def test_bad_arguments_raise_clear_errors():
     with pytest.raises(ValueError, match="schemes must be"):
         monte_carlo(TINY, schemes=["magic"], num_walks=1, progress=False)
@@ -192,9 +250,35 @@ def test_bootstrap_ci_is_deterministic_and_covers_the_median():
 def test_collect_merges_finished_jobs_only(tmp_path):
     for job in ["a=1", "a=2"]:
         (tmp_path / job).mkdir()
-        _synthetic_table().to_csv(tmp_path / job / "results.csv", index=False)
+        write_table(_synthetic_table(), tmp_path / job / "results.csv")
     (tmp_path / "unfinished" / "chunks").mkdir(parents=True)
     merged = collect(tmp_path)
     assert len(merged) == 30 and set(merged["job"]) == {"a=1", "a=2"}
     with pytest.raises(FileNotFoundError, match="no finished"):
         collect(tmp_path / "unfinished")
+
+
+def test_collect_refuses_a_damaged_table_or_chunk_naming_it(tmp_path):
+    for job in ["a=1", "a=2"]:
+        (tmp_path / job).mkdir()
+        write_table(_synthetic_table(), tmp_path / job / "results.csv")
+    (tmp_path / "unfinished" / "chunks").mkdir(parents=True)
+    chunk = write_table(_synthetic_table(), tmp_path / "unfinished" / "chunks" / "walks-0000000-0000005.csv")
+    chunk.write_bytes(chunk.read_bytes()[:-40])  # a copy cut short
+    with pytest.raises(
+        ValueError, match=r"1 damaged file\(s\).*unfinished/chunks/walks-0000000-0000005\.csv: "
+    ):
+        collect(tmp_path)
+    chunk.unlink()
+    with pytest.raises(ValueError, match=r"walks-0000000-0000005\.csv: the file is missing"):
+        collect(tmp_path)  # deleted: its sidecar says it was written
+    (tmp_path / "unfinished" / "chunks" / f"{chunk.name}.check.json").unlink()
+    assert len(collect(tmp_path)) == 30
+    # Rows replaced in place (same size), then a table never proved whole (no sidecar): refused too.
+    path = tmp_path / "a=2" / "results.csv"
+    path.write_text(path.read_text().replace("uncalibrated", "uncalibrateD"))
+    with pytest.raises(ValueError, match=r"a=2/results\.csv: its contents changed"):
+        collect(tmp_path)
+    (tmp_path / "a=2" / "results.csv.check.json").unlink()
+    with pytest.raises(ValueError, match=r"a=2/results\.csv: it has no checksum file"):
+        collect(tmp_path)
