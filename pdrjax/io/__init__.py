@@ -1,6 +1,10 @@
 """Loaders for real recording formats, each returning a `pdrjax.types.Recording` and its reference.
 
-`pdrjax.io.streams` holds what they share: stream validation, the common clock, units and phase detection.
+`pdrjax.io.streams` holds what they share: stream validation, the common clock, units, phase detection and
+the shortest recording accepted (`pdrjax.io.streams.MIN_DURATION_S`). The text loaders read their files
+through `pdrjax.io._text`, one policy for all: a malformed line is a ValueError naming the loader, the file
+and the line; binary garbage lines and a last line cut short are dropped with a warning and listed in the
+reference's ``dropped_lines``.
 """
 
 from pdrjax.io.broad import BroadReference as BroadReference

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import zlib
 from pathlib import Path
 
 __all__ = ["load_mat"]
@@ -13,7 +14,7 @@ def load_mat(path: Path, source: str) -> dict:
 
     Raises:
         ImportError: scipy is not installed.
-        ValueError: the file is not a MAT file scipy can read (an HDF5-based v7.3 file included).
+        ValueError: the file is empty or not a MAT file scipy can read (an HDF5-based v7.3 file included).
     """
     try:
         import scipy.io
@@ -22,13 +23,21 @@ def load_mat(path: Path, source: str) -> dict:
             f"{source}: reading MATLAB .mat files needs scipy, an optional dependency of pdrjax: "
             "pip install pdrjax[io]"
         ) from None
+    from scipy.io.matlab import MatReadError
+
+    if path.stat().st_size == 0:
+        raise ValueError(f"{source}: {path.name} is empty (0 bytes); expected a MATLAB .mat file")
+    # What scipy raises on a cut or corrupt file (measured by truncating and flipping bytes of the vendored
+    # files): MatReadError, OSError, zlib.error, ValueError, and TypeError / IndexError from the parser
+    # reading garbage as element headers. Only loadmat runs inside the try, so none of pdrjax's is hidden.
+    errors = (MatReadError, OSError, EOFError, zlib.error, ValueError, TypeError, IndexError, OverflowError)
     try:
         variables = scipy.io.loadmat(path, simplify_cells=True)
     except NotImplementedError:
         raise ValueError(
             f"{source}: {path.name} is a MATLAB v7.3 (HDF5) file; re-save it in MATLAB with save(..., '-v7')"
         ) from None
-    except Exception as exc:  # scipy raises MatReadError, OSError, ValueError, zlib errors … on bad files
+    except errors as exc:
         raise ValueError(
             f"{source}: {path.name} could not be read as a MATLAB .mat file ({exc}); is it truncated, or not "
             "a .mat file?"

@@ -105,8 +105,8 @@ def load_broad(
 
     Raises:
         FileNotFoundError: no such file.
-        ValueError: not a readable MAT file, a missing or misshapen field, a bad sampling rate, a run
-            of non-finite IMU readings, or a trial too short.
+        ValueError: not a readable MAT file, a missing, empty or misshapen field, a bad sampling rate, a
+            run of non-finite IMU readings, or a trial shorter than `pdrjax.io.streams.MIN_DURATION_S`.
         ImportError: scipy is not installed.
     """
     path = Path(path)
@@ -132,6 +132,8 @@ def load_broad(
             value = np.asarray(variables[name], float)
         except (TypeError, ValueError):
             raise ValueError(f"{source}: {name} is not a numeric array") from None
+        if value.size == 0:
+            raise ValueError(f"{source}: {name} is empty; the trial holds no samples")
         value = value.reshape(-1, 1) if width == 1 and value.ndim == 1 else value
         if value.ndim != 2 or value.shape[1] != width:
             raise ValueError(f"{source}: {name} has shape {value.shape}, expected (N, {width})")

@@ -20,6 +20,12 @@ between their readings:
 - with one shared ``t``, a stream's empty cells are isolated non-finite readings, dropped and bridged
   by `pdrjax.io.streams.check_stream` as long as no run is longer than ``max_gap_s``.
 
+**Unreadable lines** (`pdrjax.io._text`). A line that is not text (binary garbage) and the last line
+when it is cut short (fewer fields than the header: a file copied while being written) are dropped with
+a warning and listed in `CsvReference.dropped_lines`; the gaps they leave are bridged up to
+``max_gap_s``. Any other line with fewer fields than the header is an error naming it (pandas would pad
+it with empty cells). The file may be gzip, bz2, xz or zip-compressed.
+
 **Clock.** The recording keeps the file's time origin, on a uniform clock at ``fs`` (default the
 fastest stream's median rate, rounded) by linear interpolation (`pdrjax.io.streams.build_recording`).
 
@@ -38,13 +44,17 @@ arguments override a preset's entries.
 
 from __future__ import annotations
 
+import csv as _csv
+import io
+import re
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
+from pdrjax.io._text import TextLines, dropped_lines
 from pdrjax.io.streams import UNITS, Span, build_recording, to_si
 from pdrjax.types import Recording
 
@@ -76,14 +86,17 @@ class CsvReference:
         columns: pdrjax name -> the file's column (header name or position) that was used.
         units: ``acc``/``gyr``/``mag`` -> the unit converted from.
         rates_hz: per stream, the median rate of its readings, Hz.
-        extra: the file's other columns, as read (pandas; one row per file row), for reference
+        extra: the file's other columns, as read (pandas; one row per data row kept), for reference
             signals the file carries.
+        dropped_lines: ``{file name: line numbers}`` (1-based) of the lines dropped as unreadable (binary
+            garbage, the last line cut short); empty when none was.
     """
 
     columns: dict[str, str | int]
     units: dict[str, str]
     rates_hz: dict[str, float]
     extra: pd.DataFrame
+    dropped_lines: dict[str, tuple[int, ...]] = field(default_factory=dict)
 
 
 def _guess_delimiter(line: str) -> str | None:
@@ -94,11 +107,61 @@ def _guess_delimiter(line: str) -> str | None:
     return " " if len(line.split()) > 1 else None
 
 
+def _splitter(delimiter: str):
+    """A line's fields as pandas splits them: ``r"\\s+"`` on runs of whitespace, a longer delimiter as a
+    regular expression, one character literally (quoted fields kept whole)."""
+    if delimiter == r"\s+":
+        return str.split
+    if len(delimiter) > 1:
+        return re.compile(delimiter).split
+
+    def split(line: str) -> list[str]:
+        return next(_csv.reader([line], delimiter=delimiter)) if '"' in line else line.split(delimiter)
+
+    return split
+
+
 def _read(
     path: Path, source: str, delimiter: str, header: bool, comment: str | None, needed: int
-) -> pd.DataFrame:
+) -> tuple[pd.DataFrame, TextLines, np.ndarray | None]:
+    """The file as pandas reads it, its lines, and the line number of each DataFrame row (None where they
+    cannot be matched one to one)."""
+    text = TextLines(path, source)
+    split = _splitter(delimiter)
+    rows = []  # (number, the line without its comment) of the lines pandas reads
+    for number, line in text.data():
+        content = line.split(comment, 1)[0] if comment else line
+        if content.strip():
+            rows.append((number, content))
+    if not rows:
+        raise ValueError(f"{source}: the file is empty")
+    first_number, first = rows[0]
+    if header and text.not_utf8(first_number):
+        raise ValueError(
+            f"{source}, line {first_number}: the header is not UTF-8 text ({first.strip()[:80]!r}); save the "
+            "file as UTF-8"
+        )
+    # pandas pads a row with too few fields with NaN, so that a broken row would pass for empty cells:
+    # only the last line may be short (cut while the file was written; dropped), any other is an error.
+    width = len(split(first))
+    kept = []
+    for number, content in rows[1:] if header else rows:
+        if text.drop_if_garbled(number):
+            continue
+        fields = split(content)
+        if len(fields) < width and not text.cut_short(number, fields, width, numeric=False):
+            raise ValueError(
+                f"{source}, line {number}: {len(fields)} field(s) where the {'header' if header else 'first line'} "
+                f"has {width}; expected {width} {delimiter!r}-separated fields on every line, got "
+                f"{content.strip()[:80]!r} (a broken line, or the wrong delimiter?)"
+            )
+        if number not in text.dropped:
+            kept.append(number)
     try:
-        frame = pd.read_csv(path, sep=delimiter, header=0 if header else None, comment=comment)
+        # The dropped lines are left empty, which pandas skips: its line numbers stay the file's.
+        frame = pd.read_csv(
+            io.StringIO(text.joined()), sep=delimiter, header=0 if header else None, comment=comment
+        )
     except pd.errors.EmptyDataError:
         raise ValueError(f"{source}: the file is empty") from None
     except pd.errors.ParserError as exc:
@@ -107,15 +170,8 @@ def _read(
             f"{source}: the rows have different numbers of fields ({detail}) with delimiter {delimiter!r}; "
             "is the delimiter right, or is a line broken?"
         ) from None
-    except UnicodeDecodeError:
-        raise ValueError(f"{source}: not a text file (it is not UTF-8 encoded)") from None
     if frame.shape[1] == 1 and needed > 1:
-        with path.open(errors="replace") as f:
-            first = next(
-                (line.strip() for line in f if line.strip() and not (comment and line.startswith(comment))),
-                "",
-            )
-        guess = _guess_delimiter(first)
+        guess = _guess_delimiter(first.strip())
         hint = (
             f"; it looks {guess!r}-separated: pass delimiter={guess!r}"
             if guess and guess != delimiter
@@ -123,11 +179,17 @@ def _read(
         )
         raise ValueError(
             f"{source}: with delimiter {delimiter!r} the file parses into one column (its first line reads "
-            f"{first[:80]!r}){hint}"
+            f"{first.strip()[:80]!r}){hint}"
+        )
+    if frame.shape[0] == 0:
+        raise ValueError(
+            f"{source}: the file holds no data rows, only its header (line {first_number})"
+            if header
+            else f"{source}: the file holds no data rows"
         )
     if header:
         frame.columns = [str(c).strip() for c in frame.columns]
-    return frame
+    return frame, text, np.asarray(kept) if len(kept) == frame.shape[0] else None
 
 
 def _resolve(
@@ -162,7 +224,9 @@ def _resolve(
     return resolved
 
 
-def _numeric(frame: pd.DataFrame, label, name: str, header: bool, source: str) -> np.ndarray:
+def _numeric(
+    frame: pd.DataFrame, label, name: str, header: bool, source: str, lines: np.ndarray | None
+) -> np.ndarray:
     column = frame[label]
     if pd.api.types.is_numeric_dtype(column.dtype):
         return column.to_numpy(float)
@@ -171,8 +235,9 @@ def _numeric(frame: pd.DataFrame, label, name: str, header: bool, source: str) -
     if bad.any():
         row = int(np.flatnonzero(bad.to_numpy())[0])
         where = f"data row {row + 1}" + (" (after the header)" if header else "")
+        line = "" if lines is None else f", line {lines[row]}"
         raise ValueError(
-            f"{source}: column {label!r} ({name}), {where}: {column.iloc[row]!r} is not a number"
+            f"{source}{line}: column {label!r} ({name}), {where}: {column.iloc[row]!r} is not a number"
         )
     return values.to_numpy(float)
 
@@ -220,9 +285,15 @@ def load_csv(
     Raises:
         FileNotFoundError: no such file.
         TypeError: a column given as neither name nor position.
-        ValueError: an unknown preset, name or unit; a column missing from the file (the header is
-            listed); the wrong delimiter; a non-numeric cell; timestamps not strictly increasing; a gap
-            or run of NaN readings; a recording too short.
+        ValueError: an unknown preset, name or unit; an empty file or one with only its header; a column
+            missing from the file (the header is listed); the wrong delimiter; a line with fewer fields
+            than the header (but the last, see below) or more; a non-numeric cell (with its line);
+            timestamps not strictly increasing; a gap or run of NaN readings; a recording shorter than
+            `pdrjax.io.streams.MIN_DURATION_S`.
+
+    Warns:
+        UserWarning: lines dropped as unreadable (see the module docstring), with their count and the
+            first one; they are listed in `CsvReference.dropped_lines`.
     """
     path = Path(path)
     if not path.exists():
@@ -269,9 +340,10 @@ def load_csv(
     if header is None:
         header = any(isinstance(c, str) for c in columns.values())
 
-    frame = _read(path, source, delimiter, header, comment, needed=len(set(columns.values())))
+    frame, text, lines = _read(path, source, delimiter, header, comment, needed=len(set(columns.values())))
+    text.warn()
     labels = _resolve(frame, columns, header, source)
-    cells = {name: _numeric(frame, label, name, header, source) for name, label in labels.items()}
+    cells = {name: _numeric(frame, label, name, header, source, lines) for name, label in labels.items()}
 
     streams, rates = {}, {}
     for s in _STREAMS:
@@ -301,5 +373,6 @@ def load_csv(
         units=units,
         rates_hz=rates,
         extra=frame[[c for c in frame.columns if c not in used]].copy(),
+        dropped_lines=dropped_lines(text),
     )
     return recording, reference

@@ -9,6 +9,11 @@ A logfile is ``;``-separated text, one reading per line, ``%`` comment lines in 
 
 Other record types (WIFI, BLE4, PRES, GNSS, …) are ignored.
 
+**Unreadable lines** (`pdrjax.io._text`). A line that is not text (binary garbage) or holds no record
+(no ``TYPE;`` at its start), and the last line when it is cut short, are dropped with a warning and listed
+in `IpinReference.dropped_lines`; the gaps they leave are bridged up to ``max_gap_s``. Any other malformed
+ACCE/GYRO/MAGN/AHRS/POSI line is an error naming its line. A ``.gz`` that ends early is refused.
+
 **Clock.** ``SensorTs`` is the sensor's own clock (accurate sample intervals, so the inertial streams
 are integrated on it); ``AppTs`` is when the app read the sample, common to all streams and to the POSI
 lines. Each stream is moved onto the AppTs clock by its median ``AppTs − SensorTs`` (the median, not the
@@ -28,7 +33,7 @@ by tens of µT (two of the eight IPIN 2023 development logs start that way).
 
 from __future__ import annotations
 
-import gzip
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -37,6 +42,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from pdrjax.geometry import wrap_angle
+from pdrjax.io._text import TextLines, dropped_lines, first_bad
 from pdrjax.io.streams import Span, StreamInfo, build_recording, stream_info
 from pdrjax.types import Recording
 
@@ -44,6 +50,16 @@ __all__ = ["IpinReference", "load_ipin"]
 
 _EARTH_RADIUS_M = 6378137.0  # WGS-84 equatorial radius; a local tangent plane suffices over 100 m
 _SENSORS = {"ACCE": "acc", "GYRO": "gyr", "MAGN": "mag"}
+_LAYOUTS = {
+    "ACCE": "AppTs;SensorTs;x;y;z",
+    "GYRO": "AppTs;SensorTs;x;y;z",
+    "MAGN": "AppTs;SensorTs;x;;y;z;accuracy",
+    "AHRS": "AppTs;SensorTs;pitch;roll;yaw",
+    "POSI": "AppTs;counter;lat;lon;floor;building",
+}
+# A record line of any type starts with its four-character type and ';' (WIFI, BLE4, PRES, …, not read).
+_RECORD = re.compile(r"[A-Z][A-Z0-9]{3};")
+_NOT_A_RECORD = "not an IPIN record (no 'TYPE;' at its start)"
 
 
 @dataclass(frozen=True)
@@ -66,6 +82,8 @@ class IpinReference:
         phone: the phone model from the header, if stated.
         streams: ``{name: StreamInfo}`` of ``acc``, ``gyr``, ``mag`` (sensor clock against the logging
             clock) and ``ahrs``, as in the file, before any resampling.
+        dropped_lines: ``{file name: line numbers}`` (1-based) of the lines dropped as unreadable (binary
+            garbage, text that is no record, the last line cut short); empty when none was.
     """
 
     landmark_t_s: np.ndarray
@@ -80,6 +98,7 @@ class IpinReference:
     mag_accuracy: np.ndarray
     phone: str
     streams: dict[str, StreamInfo] = field(default_factory=dict)
+    dropped_lines: dict[str, tuple[int, ...]] = field(default_factory=dict)
 
     @property
     def path_length_m(self) -> float:
@@ -92,43 +111,52 @@ class IpinReference:
         return bool(np.linalg.norm(self.landmarks_en_m[-1] - self.landmarks_en_m[0]) < 0.5)
 
 
-def _open_text(path: Path):
-    if path.suffix == ".gz":
-        return gzip.open(path, "rt", errors="replace")
-    return path.open(errors="replace")
-
-
-def _parse(path: Path) -> tuple[dict[str, list[list[float]]], str]:
+def _parse(path: Path, source: str) -> tuple[dict[str, list[list[float]]], str, TextLines]:
     records: dict[str, list[list[float]]] = {key: [] for key in (*_SENSORS, "AHRS", "POSI")}
     phone, model = "", ""
-    with _open_text(path) as f:
-        for number, line in enumerate(f, start=1):
-            key = line[:4]
-            if line.startswith("%"):
-                if "Manufacturer:" in line:
-                    phone = line.split(":", 1)[1].strip()
-                elif "Model:" in line:
-                    model = line.split(":", 1)[1].strip()
-                continue
-            if key not in records or not line.strip():
-                continue
-            # The MAGN header documents an empty field after x ("Mag_X;;Mag_Y"); drop empty fields.
-            fields = [x for x in line.strip().split(";")[1:] if x != ""]
-            needed = 6 if key in ("POSI", "MAGN") else 5  # MAGN: with its accuracy flag
-            try:
-                values = [float(x) for x in fields[:needed]]
-            except ValueError:
-                raise ValueError(
-                    f"load_ipin: {path.name}, line {number}: a {key} field is not a number: {line.strip()[:80]!r} "
-                    "(IPIN logfiles are ';'-separated)"
-                ) from None
-            if len(values) < needed:
-                raise ValueError(
-                    f"load_ipin: {path.name}, line {number}: a {key} line needs {needed} values after the "
-                    f"type, got {len(values)}: {line.strip()[:80]!r} (truncated line or wrong delimiter?)"
-                )
+    text = TextLines(path, source)
+    if not text.last:
+        raise ValueError(f"{source}: the file is empty")
+    for number, line in text.data():
+        if line.startswith("%"):
+            if "Manufacturer:" in line:
+                phone = line.split(":", 1)[1].strip()
+            elif "Model:" in line:
+                model = line.split(":", 1)[1].strip()
+            continue
+        if text.drop_if_garbled(number):
+            continue
+        key = line[:4]
+        if key not in records:
+            if not _RECORD.match(line):  # not a record of any type: garbage, dropped (and reported)
+                text.dropped[number] = _NOT_A_RECORD
+            continue
+        # The MAGN header documents an empty field after x ("Mag_X;;Mag_Y"); drop empty fields.
+        columns = line.strip().split(";")
+        positions = [i + 1 for i, x in enumerate(columns) if i and x != ""]  # 1-based, the type is column 1
+        fields = [columns[i - 1] for i in positions]
+        needed = 6 if key in ("POSI", "MAGN") else 5  # MAGN: with its accuracy flag
+        try:
+            values = [float(x) for x in fields[:needed]]
+        except ValueError:
+            values = None
+        if values is not None and len(values) == needed:
             records[key].append(values)
-    return records, f"{phone} {model}".strip()
+            continue
+        if text.cut_short(number, fields, needed):
+            continue
+        expected = f"{needed} ';'-separated numbers after '{key};' ({_LAYOUTS[key]})"
+        if values is None:
+            bad = first_bad(fields[:needed])
+            raise ValueError(
+                f"{source}, line {number}, column {positions[bad]}: {fields[bad]!r} is not a number; expected "
+                f"{expected}: {line.strip()[:80]!r}"
+            )
+        raise ValueError(
+            f"{source}, line {number}: expected {expected}, got {len(values)}: {line.strip()[:80]!r} "
+            "(truncated line or wrong delimiter?)"
+        )
+    return records, f"{phone} {model}".strip(), text
 
 
 def _landmarks_en(latlon_deg: np.ndarray) -> np.ndarray:
@@ -167,14 +195,21 @@ def load_ipin(
 
     Raises:
         FileNotFoundError: no such file.
-        ValueError: a missing sensor, a malformed line (with its number), bad timestamps, a gap, a
-            recording too short, or fewer than two landmarks when the walk is to come from them.
+        ValueError: an empty file, a truncated or corrupt ``.gz``, a missing sensor, a malformed line
+            (with its number and the layout expected), bad timestamps, a gap, a recording shorter than
+            `pdrjax.io.streams.MIN_DURATION_S`, or fewer than two landmarks when the walk is to come from
+            them.
+
+    Warns:
+        UserWarning: lines dropped as unreadable (see the module docstring), with their count and the
+            first one; they are listed in `IpinReference.dropped_lines`.
     """
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"load_ipin: {path} does not exist")
-    records, phone = _parse(path)
     source = f"load_ipin: {path.name}"
+    records, phone, text = _parse(path, source)
+    text.warn()
     missing = [key for key in _SENSORS if not records[key]]
     if missing:
         raise ValueError(
@@ -234,5 +269,6 @@ def load_ipin(
         mag_accuracy=mag_accuracy,
         phone=phone,
         streams=info,
+        dropped_lines=dropped_lines(text),
     )
     return recording, reference

@@ -6,7 +6,8 @@ the simulator also produces:
 
 1. `check_stream` refuses what cannot be repaired with a message naming the stream and the place:
    timestamps that go backwards or repeat, non-finite timestamps, a gap or NaN run longer than
-   ``max_gap_s``, a stream too short to use;
+   ``max_gap_s``, a stream of fewer than 10 samples; and `check_duration` a recording shorter than
+   `MIN_DURATION_S`, the one minimum every loader applies (here: the streams' overlap);
 2. the common clock runs at ``fs`` (default: the fastest stream's median rate, rounded) over the span all
    streams cover; each stream is linearly interpolated onto it (isolated NaN readings are dropped first
    and so filled from their neighbours);
@@ -25,11 +26,13 @@ import numpy as np
 from pdrjax.types import Recording
 
 __all__ = [
+    "MIN_DURATION_S",
     "UNITS",
     "Phases",
     "Span",
     "StreamInfo",
     "build_recording",
+    "check_duration",
     "check_stream",
     "detect_phases",
     "resample",
@@ -37,6 +40,11 @@ __all__ = [
     "stream_info",
     "to_si",
 ]
+
+# The shortest recording a loader accepts, s: the pipeline needs a still phase to align on and some motion
+# after it, and a file shorter than this is almost always a truncated one. Every loader refuses less
+# through `check_duration` (`build_recording` on its streams' overlap).
+MIN_DURATION_S = 5.0
 
 # A phase given by the user: a boolean mask on the clock, one (start, end) span in seconds, or several.
 Span = np.ndarray | tuple[float, float] | list[tuple[float, float]]
@@ -110,12 +118,12 @@ def check_stream(
             ``max_gap_s``.
     """
     t = np.asarray(t, float)
-    values = np.asarray(values, float).reshape(t.shape[0], -1)
     if t.shape[0] < min_samples:
         raise ValueError(
             f"{source}: the {name} stream has {t.shape[0]} samples; at least {min_samples} are needed "
             "(is the file truncated or the stream missing?)"
         )
+    values = np.asarray(values, float).reshape(t.shape[0], -1)  # after the count: no reshape of nothing
     if not np.isfinite(t).all():
         i = int(np.flatnonzero(~np.isfinite(t))[0])
         raise ValueError(f"{source}: the {name} stream has a non-finite timestamp at sample {i}")
@@ -141,6 +149,21 @@ def check_stream(
             f"max_gap_s={max_gap_s}; cut the recording around it or raise max_gap_s"
         )
     return t_ok, values[finite]
+
+
+def check_duration(
+    span_s: float, source: str, *, what: str = "the recording lasts", min_duration_s: float = MIN_DURATION_S
+) -> None:
+    """Refuse a recording whose ``span_s`` (its last minus its first time, s) is below ``min_duration_s``.
+
+    Raises:
+        ValueError: ``"{source}: {what} {span_s} s, shorter than min_duration_s=… (is the file truncated?)"``.
+    """
+    if not span_s >= min_duration_s:
+        raise ValueError(
+            f"{source}: {what} {max(span_s, 0.0):.2f} s, shorter than min_duration_s={min_duration_s} "
+            "(is the file truncated?)"
+        )
 
 
 def resample(t: np.ndarray, values: np.ndarray, grid: np.ndarray, outside: float | None = None) -> np.ndarray:
@@ -268,7 +291,7 @@ def build_recording(
     *,
     fs: float | None = None,
     max_gap_s: float = 0.25,
-    min_duration_s: float = 5.0,
+    min_duration_s: float = MIN_DURATION_S,
     calibration: Span | None = None,
     still: Span | None = None,
     walk: Span | None = None,
@@ -283,7 +306,7 @@ def build_recording(
         source: the file name, for messages.
         fs: the output rate, Hz; default the fastest stream's median rate, rounded to 1 Hz.
         max_gap_s: the longest gap (or run of NaN readings) a stream may have.
-        min_duration_s: the shortest recording accepted.
+        min_duration_s: the shortest overlap of the streams accepted, s (default `MIN_DURATION_S`).
         calibration, still, walk: each phase as a mask or ``(start, end)`` span(s) in seconds on the
             output clock; `detect_phases` finds the ones not given (``phase_options`` are its keywords).
         pdr_preset: ``Recording.pdr_preset``, the pipeline the recording gets by default (``"phone"`` for
@@ -307,11 +330,7 @@ def build_recording(
         raise ValueError(f"{source}: fs must be positive, got {fs}")
     start = max(t[0] for t, _ in checked.values())
     end = min(t[-1] for t, _ in checked.values())
-    if end - start < min_duration_s:
-        raise ValueError(
-            f"{source}: the streams overlap for {max(end - start, 0.0):.2f} s, shorter than "
-            f"min_duration_s={min_duration_s} (is the file truncated?)"
-        )
+    check_duration(end - start, source, what="the streams overlap for", min_duration_s=min_duration_s)
     # The tolerance keeps the last sample when (end − start)·fs is an integer up to rounding.
     grid = start + np.arange(int(np.floor((end - start) * fs + 1e-9)) + 1) / fs
     acc, gyr, mag = (resample(*checked[name], grid) for name in ("acc", "gyr", "mag"))

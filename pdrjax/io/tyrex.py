@@ -17,6 +17,12 @@ of the walks beside it as ``qualisys/<name>.mat``:
 - ``timeAlignment.txt``: one number, the mocap time minus the phone time, s;
 - ``*-calibrated.txt``, ``linear-acceleration.txt``: Android's own corrected streams, not read.
 
+**Unreadable lines** (`pdrjax.io._text`). In the stream and rotation-vector files a line that is not
+text (binary garbage) and the last line when it is cut short (a recording copied while being written)
+are dropped with a warning and listed in `TyrexReference.dropped_lines`; the gaps they leave are bridged
+up to ``max_gap_s``. Any other line that does not hold the file's columns of numbers is an error naming
+its line and column.
+
 The ``calib_mag_*`` folders record the phone turned through all orientations (Android's calibration
 motion); the published ones hold the accelerometer and gyroscope too and load with `load_tyrex`, a
 folder with only ``magnetometer.txt`` loads with `load_tyrex_magnetometer`.
@@ -59,15 +65,15 @@ from __future__ import annotations
 
 import configparser
 import datetime
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 
 from pdrjax.geometry import quat_from_matrix
 from pdrjax.io._matfile import load_mat
-from pdrjax.io.streams import Span, build_recording, check_stream, resample
+from pdrjax.io._text import TextLines, dropped_lines, parse_table
+from pdrjax.io.streams import Span, build_recording, check_duration, check_stream, resample
 from pdrjax.types import Recording
 
 __all__ = [
@@ -146,6 +152,8 @@ class TyrexReference:
         game_rotation_vector: Android's game rotation vector (``game-rotation-vector.txt``); None
             without the file.
         mocap: the motion capture; None when the folder has none (or ``mocap=False``).
+        dropped_lines: ``{file name: line numbers}`` (1-based) of the lines dropped as unreadable (binary
+            garbage, a last line cut short) from the stream and rotation-vector files; empty when none was.
     """
 
     name: str
@@ -156,6 +164,7 @@ class TyrexReference:
     rotation_vector: TyrexAttitude | None
     game_rotation_vector: TyrexAttitude | None
     mocap: TyrexMocap | None
+    dropped_lines: dict[str, tuple[int, ...]] = field(default_factory=dict)
 
     @property
     def start_datetime_utc(self) -> datetime.datetime | None:
@@ -168,38 +177,18 @@ class TyrexReference:
 # ----------------------------------------------------------------------------------------------- files
 
 
-def _read_table(path: Path, spec: tuple[str, int, str], source: str) -> np.ndarray:
-    """A space-separated numeric table ``(N, C ≥ columns)``: the first ``columns`` must be numbers, any
-    further ones are kept (NaN where not numeric)."""
+def _read_table(path: Path, spec: tuple[str, int, str], source: str) -> tuple[np.ndarray, TextLines]:
+    """A space-separated numeric table ``(N, C ≥ columns)`` and the file's lines: the first ``columns``
+    must be numbers, any further ones are kept (NaN where not numeric)."""
     name, columns, layout = spec
     if not path.exists():
         raise FileNotFoundError(f"{source}: {name} is missing in {path.parent}")
-    try:
-        frame = pd.read_csv(path, sep=r"\s+", header=None)
-    except pd.errors.EmptyDataError:
-        raise ValueError(f"{source}: {name} is empty (expected {columns} columns: {layout})") from None
-    except pd.errors.ParserError as exc:
-        detail = str(exc).split("C error: ")[-1].strip()
-        raise ValueError(
-            f"{source}: {name}: the lines have different numbers of values ({detail}); expected "
-            f"{columns} space-separated columns: {layout}"
-        ) from None
-    if frame.shape[1] < columns:
-        first = " ".join(str(x) for x in frame.iloc[0].tolist())
-        raise ValueError(
-            f"{source}: {name} has {frame.shape[1]} column(s), expected {columns} space-separated "
-            f"columns: {layout}; the first line reads {first[:80]!r} (wrong delimiter or truncated lines?)"
-        )
-    if all(pd.api.types.is_numeric_dtype(dtype) for dtype in frame.dtypes):
-        return frame.to_numpy(float)
-    numeric = frame.apply(pd.to_numeric, errors="coerce")
-    bad = (numeric.isna() & frame.notna()).to_numpy()[:, :columns]
-    if bad.any():
-        row, col = np.argwhere(bad)[0]
-        raise ValueError(
-            f"{source}: {name}, line {row + 1}, column {col + 1}: {frame.iat[row, col]!r} is not a number"
-        )
-    return numeric.to_numpy(float)
+    text = TextLines(path, f"{source}: {name}")
+    table, _ = parse_table(text, columns, layout)
+    if table.shape[0] == 0:
+        state = "holds no readable line" if text.dropped else "is empty"
+        raise ValueError(f"{text.where} {state} (expected {columns} columns: {layout})")
+    return table, text
 
 
 def _read_properties(path: Path, source: str) -> tuple[str, float | None]:
@@ -222,15 +211,17 @@ def _read_properties(path: Path, source: str) -> tuple[str, float | None]:
         ) from None
 
 
-def _read_attitude(path: Path, spec: tuple[str, int, str], source: str) -> TyrexAttitude | None:
+def _read_attitude(
+    path: Path, spec: tuple[str, int, str], source: str
+) -> tuple[TyrexAttitude | None, TextLines | None]:
     if not path.exists():
-        return None
-    table = _read_table(path, spec, source)
+        return None, None
+    table, text = _read_table(path, spec, source)
     # Android stores (x, y, z, w); pdrjax is scalar first.
     quat = table[:, [4, 1, 2, 3]]
     quat = np.where(quat[:, :1] < 0, -quat, quat)
     accuracy = table[:, 5] if spec[0] == _ROTATION[0] and table.shape[1] > 5 else None
-    return TyrexAttitude(t_s=table[:, 0], quat=quat, accuracy_rad=accuracy)
+    return TyrexAttitude(t_s=table[:, 0], quat=quat, accuracy_rad=accuracy), text
 
 
 def _find_mocap(directory: Path) -> Path | None:
@@ -347,22 +338,33 @@ def load_tyrex(
 
     Raises:
         FileNotFoundError: no such folder, a missing stream file, or a missing ``mocap`` file.
-        ValueError: a malformed file (with its line), bad timestamps, a gap, a recording too short, a
-            folder with only the magnetometer (use `load_tyrex_magnetometer`), or mocap without an
-            alignment.
+        ValueError: a malformed file (with its line and the layout expected), bad timestamps, a gap, a
+            recording shorter than `pdrjax.io.streams.MIN_DURATION_S`, a folder with only the magnetometer
+            (use `load_tyrex_magnetometer`), or mocap without an alignment.
         ImportError: the folder has mocap and scipy is not installed (pass ``mocap=False`` to skip it).
+
+    Warns:
+        UserWarning: lines dropped as unreadable (see the module docstring), per file with their count and
+            the first one; they are listed in `TyrexReference.dropped_lines`.
     """
     directory = _directory(directory, "load_tyrex")
     source = f"load_tyrex: {directory.name}"
     absent = [spec[0] for spec in (_ACC, _GYR) if not (directory / spec[0]).exists()]
-    if absent and (directory / _MAG[0]).exists():
+    # Only a folder without both is a magnetometer calibration; one missing file is just missing.
+    if len(absent) == 2 and (directory / _MAG[0]).exists():
         raise ValueError(
             f"{source}: no {' or '.join(absent)}; this folder holds only the magnetometer (a Tyrex "
             "magnetometer calibration), load it with load_tyrex_magnetometer(directory)"
         )
-    acc = _read_table(directory / _ACC[0], _ACC, source)
-    gyr = _read_table(directory / _GYR[0], _GYR, source)
-    mag = _read_table(directory / _MAG[0], _MAG, source)
+    (acc, acc_text), (gyr, gyr_text), (mag, mag_text) = (
+        _read_table(directory / spec[0], spec, source) for spec in (_ACC, _GYR, _MAG)
+    )
+    rotation, rotation_text = _read_attitude(directory / _ROTATION[0], _ROTATION, source)
+    game, game_text = _read_attitude(directory / _GAME_ROTATION[0], _GAME_ROTATION, source)
+    texts = (acc_text, gyr_text, mag_text, rotation_text, game_text)
+    for text in texts:
+        if text is not None:
+            text.warn()
     recording = build_recording(
         {"acc": (acc[:, 0], acc[:, 1:4]), "gyr": (gyr[:, 0], gyr[:, 1:4]), "mag": (mag[:, 0], mag[:, 1:4])},
         source,
@@ -396,12 +398,13 @@ def load_tyrex(
                     f"{source}: mocap {mocap_path.name} but no timeAlignment.txt to put it on the phone "
                     "clock; pass mocap_offset_s (mocap time − phone time, s), or mocap=False"
                 )
+            content = alignment.read_text(errors="replace")
             try:
-                mocap_offset_s = float(alignment.read_text().split()[0])
+                mocap_offset_s = float(content.split()[0])
             except (ValueError, IndexError):
                 raise ValueError(
                     f"{source}: timeAlignment.txt should hold one number (mocap time − phone time, s), "
-                    f"got {alignment.read_text()[:40]!r}"
+                    f"got {content[:40]!r}"
                 ) from None
         motion = _read_mocap(mocap_path, float(mocap_offset_s), source)
 
@@ -411,9 +414,10 @@ def load_tyrex(
         start_time_unix_s=start,
         android_bias_uT=_on_grid(mag[:, 0], mag[:, 4:7], grid),
         gyro_drift_rad_s=_on_grid(gyr[:, 0], gyr[:, 4:7], grid),
-        rotation_vector=_read_attitude(directory / _ROTATION[0], _ROTATION, source),
-        game_rotation_vector=_read_attitude(directory / _GAME_ROTATION[0], _GAME_ROTATION, source),
+        rotation_vector=rotation,
+        game_rotation_vector=game,
         mocap=motion,
+        dropped_lines=dropped_lines(*texts),
     )
     return recording, reference
 
@@ -460,10 +464,17 @@ def load_tyrex_magnetometer(
 
     Raises:
         FileNotFoundError: no such folder or no ``magnetometer.txt``.
-        ValueError: a malformed file, timestamps not increasing, a gap or too few samples.
+        ValueError: a malformed file, timestamps not increasing, a gap, or a recording shorter than
+            `pdrjax.io.streams.MIN_DURATION_S`.
+
+    Warns:
+        UserWarning: lines dropped as unreadable (see the module docstring), with their count and the first
+            one (there is no reference to list them in).
     """
     directory = _directory(directory, "load_tyrex_magnetometer")
     source = f"load_tyrex_magnetometer: {directory.name}"
-    table = _read_table(directory / _MAG[0], _MAG, source)
+    table, text = _read_table(directory / _MAG[0], _MAG, source)
+    text.warn(listed=False)
     t, values = check_stream(table[:, 0], table[:, 1:7], "mag", source, max_gap_s=max_gap_s)
+    check_duration(t[-1] - t[0], source, what="the magnetometer stream lasts")
     return t, values[:, :3], values[:, 3:]

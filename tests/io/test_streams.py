@@ -3,7 +3,15 @@
 import numpy as np
 import pytest
 
-from pdrjax.io.streams import UNITS, build_recording, check_stream, detect_phases, to_si
+from pdrjax.io.streams import (
+    MIN_DURATION_S,
+    UNITS,
+    build_recording,
+    check_duration,
+    check_stream,
+    detect_phases,
+    to_si,
+)
 
 FS = 100.0
 SRC = "test: synthetic.txt"
@@ -148,3 +156,26 @@ def test_given_phases_override_detection():
     # Empty span lists are "no such phase".
     none = build_recording(_streams(t, acc, gyr, mag), SRC, calibration=[], still=[], walk=[])
     assert not any(np.asarray(getattr(none, p)).any() for p in ("calibration", "still", "walk"))
+
+
+def test_one_minimum_duration_and_no_reshape_of_nothing():
+    # An empty stream (a header-only file) is refused by its count, before any reshape of no values.
+    with pytest.raises(
+        ValueError, match=r"synthetic\.txt: the acc stream has 0 samples; at least 10 are needed"
+    ):
+        check_stream(np.zeros(0), np.zeros(0), "acc", SRC, max_gap_s=0.25)
+    # The one minimum all loaders apply: build_recording's overlap and the loaders without one.
+    assert MIN_DURATION_S == 5.0
+    check_duration(MIN_DURATION_S, SRC)
+    with pytest.raises(
+        ValueError,
+        match=r"^test: synthetic\.txt: the recording lasts 4\.99 s, shorter than min_duration_s=5\.0 \(is the file "
+        r"truncated\?\)$",
+    ):
+        check_duration(4.99, SRC)
+    with pytest.raises(
+        ValueError, match=r"the streams overlap for 0\.00 s, shorter than min_duration_s=5\.0"
+    ):
+        check_duration(-1.0, SRC, what="the streams overlap for")
+    with pytest.raises(ValueError, match="lasts nan s"):
+        check_duration(float("nan"), SRC)
