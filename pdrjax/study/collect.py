@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from pdrjax.study.files import atomic_write, damage, damaged_files
+from pdrjax.study.files import atomic_write, damaged_files
 from pdrjax.study.summary import summarize
 
 __all__ = ["collect", "collect_summary", "main"]
@@ -33,10 +33,7 @@ def collect(directory: str | Path) -> pd.DataFrame:
     directory = Path(directory)
     if not directory.is_dir():
         raise FileNotFoundError(f"collect: {directory} is not a directory")
-    damaged = damaged_files(directory, recursive=True)
-    for path in [*directory.rglob("results.csv"), *directory.rglob("chunks/walks-*.csv")]:
-        if path not in damaged and (reason := damage(path)) is not None:
-            damaged[path] = reason
+    damaged = damaged_files(directory)
     if damaged:
         listed = "; ".join(f"{path.relative_to(directory)}: {why}" for path, why in sorted(damaged.items()))
         raise ValueError(

@@ -222,6 +222,10 @@ class PdrConfig:
 # --------------------------------------------------------------------------------------- data, study
 
 
+DATA_KINDS = ("none", "ipin", "ipol", "tyrex", "broad", "csv")
+"""``data.kind``: the loader of the recorded data set a task reads (none: simulated walks only)."""
+
+
 @dataclass
 class DataConfig:
     """A recorded data set: its loader's ``kind`` (ipin, tyrex, ipol, broad, csv), the ``path`` to it
@@ -299,6 +303,7 @@ def validate(config: Config) -> None:
     """Clear errors for impossible values before any work (the schema rejects unknown keys and wrong
     types; the library Modules check their own values when `build` makes them)."""
     sim, study = config.sim, config.study
+    _one_of(config.data.kind, DATA_KINDS, "data.kind")
     _one_of(sim.sensors.preset, SENSOR_PRESETS, "sim.sensors.preset")
     _check(
         sim.sensors.noise_scale >= 0, f"sim.sensors.noise_scale must be ≥ 0, got {sim.sensors.noise_scale}"

@@ -123,14 +123,20 @@ def damage(
     return None
 
 
-def damaged_files(directory: str | Path, *, recursive: bool = False) -> dict[Path, str]:
-    """The checksummed files of ``directory`` (and its subfolders if ``recursive``) that are not whole,
-    ``{data path: reason}``; a sidecar whose file is gone counts."""
+def damaged_files(
+    directory: str | Path, *, required: tuple[str, ...] = ("results.csv", "chunks/walks-*.csv")
+) -> dict[Path, str]:
+    """The files under ``directory`` (recursively) that are not whole, ``{data path: reason}``: every file
+    with a sidecar, a sidecar whose file is gone, and every file matching a ``required`` pattern (a task's
+    results table, a Monte Carlo chunk), which must have one."""
     directory = Path(directory)
     found: dict[Path, str] = {}
-    sidecars = directory.rglob("*" + CHECK_SUFFIX) if recursive else directory.glob("*" + CHECK_SUFFIX)
-    for check in sorted(sidecars):
-        path = check.with_name(check.name[: -len(CHECK_SUFFIX)])
+    paths = {
+        check.with_name(check.name[: -len(CHECK_SUFFIX)]) for check in directory.rglob("*" + CHECK_SUFFIX)
+    }
+    for pattern in required:
+        paths.update(directory.rglob(pattern))
+    for path in sorted(paths):
         reason = damage(path)
         if reason is not None:
             found[path] = reason

@@ -168,7 +168,7 @@ def summary_table(frame: pd.DataFrame) -> str:
     return "\n".join(lines) + "\n"
 
 
-@register_task("ipin_eval")
+@register_task("ipin_eval", data="ipin")
 def ipin_eval_task(config: Config, out_dir: Path, *, progress: bool = True) -> TaskOutput:
     """pdrjax's schemes and the phone's AHRS on IPIN logs, scored against the landmarks (module docstring)."""
     paths = ipin_logs(require_path(config, "ipin_eval", IPIN_HINT))
@@ -224,7 +224,7 @@ def _load_batch(paths: list[Path], fs: float | None):
     return stack_recordings(recordings), {k: jnp.asarray(np.asarray(v)) for k, v in targets.items()}
 
 
-@register_task("fit")
+@register_task("fit", data="ipin")
 def ipin_fit_task(config: Config, out_dir: Path, *, progress: bool = True) -> TaskOutput:
     """Cross-validated fitting of ``study.fit_names`` to IPIN logs, and ``fit.json`` (module docstring)."""
     names = list(config.study.fit_names)

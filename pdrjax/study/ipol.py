@@ -86,7 +86,7 @@ def summarise_trials(table: pd.DataFrame, directory: str) -> tuple[pd.DataFrame,
     return summary, "\n".join(lines) + "\n"
 
 
-@register_task("ipol_steps")
+@register_task("ipol_steps", data="ipol")
 def ipol_steps_task(config: Config, out_dir: Path, *, progress: bool = True) -> TaskOutput:
     """Step-detection F1 of the configured detector on IPOL lower-back trials (module docstring)."""
     paths = ipol_trials(require_path(config, "ipol_steps", IPOL_HINT))

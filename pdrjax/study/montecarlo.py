@@ -44,6 +44,7 @@ from pdrjax.study.provenance import provenance
 
 __all__ = [
     "GRID_GROUPS",
+    "RESULT_CODES",
     "KeptWalk",
     "apply_point",
     "config_hash",
@@ -147,18 +148,39 @@ def _view(tree, *index):
     return jax.tree.map(lambda x: x[index], tree)
 
 
-def _score(result, recording, truth) -> dict[str, float]:
+RESULT_CODES = {
+    "ok": "every metric finite, the calibration fit successful, the steps within max_steps",
+    "fit_<result>": "the ellipsoid fit ended with this optimistix result (e.g. fit_max_steps_reached); the "
+    "calibrated schemes then use the raw readings",
+    "no_steps": "no step detected: the trajectory and step metrics are NaN",
+    "steps_at_capacity": "the detector filled its max_steps slots: later steps were dropped",
+    "non_finite": "a metric is not finite for none of the reasons above (a defect to report)",
+}
+"""``result_code`` of a Monte Carlo row: the codes that apply, joined by ``+`` (``ok`` when none does)."""
+
+
+def _score(result, recording, truth, max_steps: int) -> dict[str, float]:
     metrics = score_walk(result, recording, truth)
     row = {k: v for k, v in vars(metrics).items() if k != "steps"}
     fit_result = result.fit.result_name  # host arithmetic: this runs once per walk × scheme × point
+    num_steps = int(np.sum(result.steps.mask))
     row.update(
-        num_steps=int(np.sum(result.steps.mask)),
+        num_steps=num_steps,
         step_precision=metrics.steps.precision,
         step_recall=metrics.steps.recall,
         step_f1=metrics.steps.f1,
         fit_result=fit_result,
         fit_ok=fit_result == "successful",
     )
+    codes = [] if fit_result == "successful" else [f"fit_{fit_result}"]
+    if num_steps == 0:
+        codes.append("no_steps")
+    elif num_steps >= max_steps:
+        codes.append("steps_at_capacity")
+    finite = np.isfinite([v for v in row.values() if isinstance(v, float)]).all()
+    if not finite and "no_steps" not in codes:
+        codes.append("non_finite")
+    row["result_code"] = "+".join(codes) or "ok"
     return row
 
 
@@ -207,7 +229,7 @@ def describe(scenario, params, schemes, grid, num_walks, seed, config) -> dict:
 
 def _refuse_other_configuration(out_dir: Path, where: str, stored: object, digest: str) -> None:
     raise ValueError(
-        f"monte_carlo: {out_dir} holds results of another configuration ({where} has hash {stored} vs "
+        f"out_dir: {out_dir} holds results of another configuration ({where} has hash {stored} vs "
         f"{digest}); use a new out_dir or delete it"
     )
 
@@ -286,7 +308,8 @@ def monte_carlo(
         ``table``, or ``(table, kept)`` when ``keep_walks`` is given: ``kept`` holds one `KeptWalk` per
         kept walk and parameter point, ordered by point, then walk. ``table`` is a DataFrame, one row per walk × scheme × point: ``walk``, ``seed``, ``scheme``, ``point``, every
         parameter of the point (`parameter_columns`), the metrics of `pdrjax.evaluate.Metrics` (step scores flattened), ``num_steps``,
-        ``fit_result`` / ``fit_ok``, the ``config`` entries and the provenance (versions, git commit).
+        ``fit_result`` / ``fit_ok``, ``result_code`` (`RESULT_CODES`: why a row's metrics may not be
+        usable), the ``config`` entries and the provenance (versions, git commit).
     """
     scenario = Scenario() if scenario is None else scenario
     params = PdrParams() if params is None else params
@@ -371,9 +394,8 @@ def monte_carlo(
                             "point": point_index,
                             **columns[point_index],
                         }
-                        row.update(
-                            _score(_view(outputs, j, w), _view(host_recordings, w), _view(host_truths, w))
-                        )
+                        view = (_view(outputs, j, w), _view(host_recordings, w), _view(host_truths, w))
+                        row.update(_score(*view, scenario.max_steps))
                         rows.append(row)
         if cached:
             continue

@@ -10,8 +10,8 @@ table), ``summary.csv``, ``table.md`` and ``study.json`` (the configuration hash
 the provenance) to ``out_dir``; tables and ``study.json`` get a checksum sidecar
 (`pdrjax.study.files.write_checked`). A rerun of a finished task in the same folder loads its results
 and recomputes nothing (figures already drawn are not drawn again), unless ``results.csv`` or another
-checksummed file of the folder (a side table, ``fit.json``) is not whole: then the task runs again, with a
-logged warning naming the file (a Monte Carlo recomputes only its damaged chunks).
+checksummed file of the folder (a side table, ``fit.json``, a Monte Carlo chunk) is not whole: then the
+task runs again, with a logged warning naming the file (a Monte Carlo recomputes only its damaged chunks).
 """
 
 from __future__ import annotations
@@ -29,13 +29,14 @@ import pandas as pd
 
 from pdrjax.study import figures
 from pdrjax.study.config import Config, build, flatten_settings
-from pdrjax.study.files import atomic_write, check_path, damage, damaged_files, log_damage, write_checked
+from pdrjax.study.files import atomic_write, check_path, damaged_files, log_damage, write_checked
 from pdrjax.study.montecarlo import KeptWalk, describe, monte_carlo, prepare_out_dir
 from pdrjax.study.provenance import provenance
 from pdrjax.study.summary import PAPER_CLOSED_LOOP_PERCENT, summarize, table_markdown
 
 __all__ = [
     "TASKS",
+    "TASK_DATA",
     "TaskOutput",
     "apply_precision",
     "finished",
@@ -68,11 +69,18 @@ TASK_MODULES = ("ipin", "ipol", "tyrex", "disturbances")
 """Modules of ``pdrjax.study`` that define tasks besides the Monte Carlo."""
 
 
-def register_task(name: str) -> Callable[[Task], Task]:
-    """Decorator: make a function ``(config, out_dir) -> TaskOutput`` the task ``name``."""
+TASK_DATA: dict[str, str] = {}
+"""The ``data.kind`` each task that reads a recorded data set needs (``register_task(..., data=)``)."""
+
+
+def register_task(name: str, *, data: str | None = None) -> Callable[[Task], Task]:
+    """Decorator: make a function ``(config, out_dir) -> TaskOutput`` the task ``name``; ``data``: the
+    ``data.kind`` it reads (checked by `run_task` before any work)."""
 
     def register(function: Task) -> Task:
         TASKS[name] = function
+        if data is not None:
+            TASK_DATA[name] = data
         return function
 
     return register
@@ -107,6 +115,12 @@ def run_task(config: Config, out_dir: str | Path, *, progress: bool = True) -> T
     name = config.experiment.task
     if name not in TASKS:
         raise ValueError(f"config: experiment.task must be one of {sorted(TASKS)}, got {name!r}")
+    needed = TASK_DATA.get(name)
+    if needed is not None and config.data.kind != needed:
+        raise ValueError(
+            f"config: task {name} reads {needed} data, but data.kind is {config.data.kind!r}; "
+            f"compose data={needed} (experiment={name} selects it unless overridden)"
+        )
     _check_precision(config)
     return TASKS[name](config, Path(out_dir), progress=progress)
 
@@ -134,15 +148,13 @@ def finished(out_dir: Path, description: dict) -> pd.DataFrame | None:
 
     The first call writes ``study.json`` (hash, description, provenance); a folder that holds another
     configuration's results is refused (`pdrjax.study.montecarlo.prepare_out_dir`). None, with a logged
-    warning, when ``results.csv`` or another checksummed file of ``out_dir`` is not whole."""
+    warning, when ``results.csv`` or another checksummed file of ``out_dir`` (a side table, ``fit.json``, a
+    Monte Carlo chunk) is not whole: the task runs again (a Monte Carlo recomputes only its bad chunks)."""
     prepare_out_dir(out_dir, description)
     results = out_dir / "results.csv"
     if not results.exists() and not check_path(results).exists():
         return None
     damaged = damaged_files(out_dir)
-    reason = damage(results)
-    if reason is not None:
-        damaged = {results: reason, **damaged}
     for path, why in damaged.items():
         log_damage(path, why, "running the task again")
     return None if damaged else pd.read_csv(results)

@@ -99,11 +99,16 @@ def evaluate_tyrex(
     return rows, pooled, checks
 
 
-@register_task("tyrex_heading")
+@register_task("tyrex_heading", data="tyrex")
 def tyrex_heading_task(config: Config, out_dir: Path, *, progress: bool = True) -> TaskOutput:
     """Heading vs Qualisys on the Tyrex texting walks (module docstring)."""
     directory = require_path(config, "tyrex_heading", TYREX_HINT)
     extra = [Path(config.data.calibration_path)] if config.data.calibration_path else []
+    if extra and not extra[0].is_dir():
+        raise ValueError(
+            f"data.calibration_path {extra[0]} is not a folder (task tyrex_heading: the folder that holds "
+            "the calib_mag_* days, when they are not under data.path)"
+        )
     study = config.study
 
     def compute() -> pd.DataFrame:

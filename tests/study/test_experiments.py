@@ -97,6 +97,39 @@ def test_impossible_values_raise_clear_errors():
         run_task(compose(["experiment.task=magic"]), "unused")
 
 
+def test_bad_data_and_preset_choices_fail_before_any_work(tmp_path):
+    """Unknown groups and kinds, a data set the task does not read, paths that do not exist: each a
+    message naming the setting, before anything is loaded or written."""
+    for group, choices in (("pdr", "phone"), ("data", "tyrex"), ("experiment", "ipin_eval")):
+        with pytest.raises(
+            Exception, match=rf"Could not find '{group}/magic'(.|\n)*Available options(.|\n)*{choices}"
+        ):
+            compose([f"{group}=magic"])
+    with pytest.raises(ValueError, match=r"data\.kind must be one of \['broad', 'csv', 'ipin'.*got 'magic'"):
+        compose(["data.kind=magic"])
+    logs = ROOT / "data" / "ipin2023_track3"
+    mismatched = compose(["experiment=ipin_eval", "data=tyrex", f"data.path={logs}"])
+    with pytest.raises(
+        ValueError, match=r"task ipin_eval reads ipin data, but data\.kind is 'tyrex'; compose data=ipin"
+    ):
+        run_task(mismatched, tmp_path / "a", progress=False)
+    with pytest.raises(ValueError, match=r"data\.path /nowhere/logs does not exist \(task ipin_eval\)"):
+        run_task(compose(["experiment=ipin_eval", "data.path=/nowhere/logs"]), tmp_path / "b", progress=False)
+    with pytest.raises(ValueError, match=rf"no IPIN logfiles \(IPIN\*\.txt, IPIN\*\.txt\.gz\) in {tmp_path}"):
+        run_task(compose(["experiment=ipin_eval", f"data.path={tmp_path}"]), tmp_path / "c", progress=False)
+    with pytest.raises(ValueError, match=r"study\.fit_json /nowhere/fit\.json does not exist"):
+        run_task(
+            compose(["experiment=ipin_eval", f"data.path={logs}", "study.fit_json=/nowhere/fit.json"]),
+            tmp_path / "d",
+            progress=False,
+        )
+    walks = ROOT / "data" / "tyrex_walk_excerpt"
+    with pytest.raises(ValueError, match=r"data\.calibration_path /nowhere is not a folder"):
+        tyrex = compose(["experiment=tyrex_heading", f"data.path={walks}", "data.calibration_path=/nowhere"])
+        run_task(tyrex, tmp_path / "e", progress=False)
+    assert not [p for p in tmp_path.rglob("*") if p.is_file()]  # nothing written
+
+
 @pytest.mark.parametrize("launcher", ["local_parallel", "local_submitit", "slurm"])
 def test_the_launcher_presets_compose(launcher):
     register_schema()

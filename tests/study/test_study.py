@@ -1,9 +1,13 @@
 """The Monte Carlo runner, its resume behaviour, summaries and the collector (no Hydra here)."""
 
+import dataclasses
+
+import equinox as eqx
 import numpy as np
 import pandas as pd
 import pytest
 
+from pdrjax.evaluate.simulated import Metrics
 from pdrjax.pdr import PdrParams, Robust
 from pdrjax.sim import Scenario
 from pdrjax.study import (
@@ -17,6 +21,7 @@ from pdrjax.study import (
     table_markdown,
 )
 from pdrjax.study import montecarlo as montecarlo_module
+from pdrjax.study.montecarlo import RESULT_CODES
 from pdrjax.study.tasks import write_table
 
 TINY = Scenario(calibration_s=10.0, still_s=2.0, walk_s=20.0, max_steps=64)
@@ -188,6 +193,34 @@ def test_damaged_chunks_are_computed_again_and_the_table_equals_an_uninterrupted
     sidecar.write_text(sidecar.read_text().replace('"config_hash": "', '"config_hash": "x'))
     with pytest.raises(ValueError, match=rf"another configuration \({first.name}.check.json has hash x"):
         monte_carlo(TINY, progress=False, **kwargs)
+
+
+@pytest.mark.slow
+def test_hostile_settings_over_hundreds_of_walks_flag_every_non_finite_metric():
+    """200 walk runs under hostile settings (magnetometer noise 10 µT, a calibration tilted by only
+    0.05 rad, ×10 residual-bias drift), at the default step threshold and one no step can pass: every
+    row with a non-finite metric carries a result code that says why, and none is unexplained."""
+    hostile = eqx.tree_at(
+        lambda s: (s.sensors.mag_noise_std, s.calibration_tilt_rad, s.drift_std_uT),
+        TINY,
+        (10.0, 0.05, 20.0),
+    )
+    grid = {"pdr.steps.threshold_mps2": [float(PdrParams().steps.threshold_mps2), 40.0]}
+    table = monte_carlo(hostile, num_walks=100, chunk_size=50, grid=grid, seed=11, progress=False)
+    assert len(table) == 100 * 3 * 2
+    metrics = [f.name for f in dataclasses.fields(Metrics) if f.name != "steps"]
+    metrics += ["step_precision", "step_recall", "step_f1"]
+    non_finite = ~np.isfinite(table[metrics].to_numpy(float)).all(axis=1)
+    codes = table["result_code"]
+    assert (codes[non_finite] != "ok").all() and (codes == "ok").eq(
+        ~non_finite & table.fit_ok & (table.num_steps > 0)
+    ).all()
+    assert not codes.str.contains("non_finite").any(), table[codes.str.contains("non_finite")]
+    # Both failure kinds occur (the test exercises them), and every code is a documented one.
+    assert codes.str.contains("no_steps").any() and codes.str.contains("fit_").any() and (codes == "ok").any()
+    for code in set(codes):
+        for part in code.split("+"):
+            assert part in RESULT_CODES or (part.startswith("fit_") and "fit_<result>" in RESULT_CODES), part
 
 
 def test_bad_arguments_raise_clear_errors():
