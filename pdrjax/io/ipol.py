@@ -6,7 +6,8 @@ Xsens normalised magnetometer units) from an Xsens MTw at L5, and ``S-T.json`` w
 gait events: ``TrialBoundaries``, ``UTurnBoundaries`` and ``LeftFootEvents`` / ``RightFootEvents`` as
 [heel strike, toe off] pairs, all in samples of the packet counter.
 
-Most files drop packets (61 of the 76 trials; gaps up to 12 samples) and a few repeat one. The loader
+Most files drop packets (61 of the 76 trials; gaps up to 12 samples, and one of 65 samples in trial
+7-3) and a few repeat one. The loader
 puts every trial on the uniform clock of the packet counter, ``t = counter / fs``, so that the labels
 and the signals share it: repeated packets are dropped and missing ones linearly interpolated (marked
 in `IpolReference.interpolated`, still ``valid``: a 0.1 s linear fill is harmless to the 3 Hz step
@@ -121,7 +122,7 @@ def _read_labels(meta_path: Path, txt_name: str, fs: float) -> dict:
 
 
 def load_ipol(
-    path: str | Path, *, mag_unit_uT: float = 1.0, max_gap_s: float = 0.25
+    path: str | Path, *, mag_unit_uT: float = 1.0, max_gap_s: float = 1.0
 ) -> tuple[Recording, IpolReference]:
     """Load one IPOL trial (``…/S-T_lb.txt``; its ``S-T.json`` must sit beside it).
 
@@ -130,7 +131,8 @@ def load_ipol(
         mag_unit_uT: µT per Xsens normalised magnetometer unit (1 = the field magnitude where the
             sensor was calibrated). The default 1.0 leaves the readings in normalised units; pass the
             local field strength to get µT.
-        max_gap_s: the longest run of dropped packets or non-finite readings filled in, s.
+        max_gap_s: the longest run of dropped packets or non-finite readings filled in, s (default 1 s:
+            the data set's longest gap is 0.65 s, in trial 7-3).
 
     Returns:
         ``(Recording, IpolReference)``.

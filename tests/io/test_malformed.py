@@ -278,8 +278,8 @@ IPOL_CASES = [
         id="semicolons",
     ),
     pytest.param(
-        _nan_rows(range(500, 560)), None,
-        r": the sensor stream has non-finite readings for 0\.610 s from 4\.980 s, longer than max_gap_s=0\.25",
+        _nan_rows(range(500, 620)), None,
+        r": the sensor stream has non-finite readings for 1\.210 s from 4\.980 s, longer than max_gap_s=1\.0",
         id="nan run",
     ),
     pytest.param(lambda lines: [], None, r": the file is empty$", id="empty"),

@@ -204,8 +204,12 @@ def test_a_cut_last_line_is_dropped_not_fatal(tmp_path):
     folder = _copy(tmp_path)
     text = (folder / "accelerometer.txt").read_text()
     (folder / "accelerometer.txt").write_text(text[: len(text) - 12])  # the last line loses its z value
-    recording, _ = load_tyrex(folder, mocap=False, calibration=[], still=[], walk=[])
+    with pytest.warns(
+        UserWarning, match=r"accelerometer\.txt: dropped 1 unreadable line \(line \d+\): cut short"
+    ):
+        recording, reference = load_tyrex(folder, mocap=False, calibration=[], still=[], walk=[])
     assert np.isfinite(np.asarray(recording.acc)).all()
+    assert len(reference.dropped_lines["accelerometer.txt"]) == 1
 
 
 def test_mocap_files_lookup_errors_and_lost_tracking(tmp_path):
