@@ -239,7 +239,8 @@ class DataConfig:
 
 @dataclass
 class StudyConfig:
-    """Settings of the task: ``num_walks``/``seed``/``chunk_size``/``schemes``/``grid`` (`monte_carlo`),
+    """Settings of the task: ``num_walks``/``seed``/``chunk_size``/``schemes``/``grid``/``points`` (`monte_carlo`;
+    ``points``: named parameter points instead of a grid, e.g. an ablation),
     ``precision`` (float32 or float64, applied by the entry point), ``figures``, ``figure_walk`` (the
     walk drawn in the calibration and trajectory figures), ``distort_seed`` (ipin_eval: add a known
     magnetometer error), ``fit_names`` and ``fit_max_steps`` (fit: `PdrParams` paths and
@@ -253,6 +254,7 @@ class StudyConfig:
     chunk_size: int = 10
     schemes: list[str] = field(default_factory=lambda: list(PAPER_SCHEMES))
     grid: dict[str, list[float]] = field(default_factory=dict)
+    points: dict[str, dict[str, float]] = field(default_factory=dict)
     precision: str = "float32"
     figures: bool = True
     figure_walk: int = 0
@@ -317,6 +319,7 @@ def validate(config: Config) -> None:
     _check(sim.drift_tau_s > 0, f"sim.drift_tau_s must be positive, got {sim.drift_tau_s}")
     _check(study.num_walks >= 1, f"study.num_walks must be ≥ 1, got {study.num_walks}")
     _check(study.chunk_size >= 1, f"study.chunk_size must be ≥ 1, got {study.chunk_size}")
+    _check(not (study.grid and study.points), "study.grid and study.points exclude each other; give one")
     _one_of(study.precision, ("float32", "float64"), "study.precision")
     unknown = [s for s in study.schemes if s not in SCHEMES]
     _check(

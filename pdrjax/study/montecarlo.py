@@ -51,6 +51,7 @@ __all__ = [
     "describe",
     "grid_points",
     "monte_carlo",
+    "named_points",
     "parameter_columns",
     "prepare_out_dir",
     "walk_keys",
@@ -68,20 +69,43 @@ GRID_GROUPS = ("pdr", "sim", "magnetics")
 ``magnetics.<field>`` in the scenario's `ErrorRanges`."""
 
 
+def _check_parameter_name(name: str, where: str) -> None:
+    if not isinstance(name, str) or name.split(".", 1)[0] not in GRID_GROUPS or "." not in name:
+        raise ValueError(
+            f"{where}: parameter names start with one of {[g + '.' for g in GRID_GROUPS]} (the dotted path "
+            f"in PdrParams, Scenario or its ErrorRanges, e.g. pdr.fusion.alpha), got {name!r}"
+        )
+
+
 def grid_points(grid: Mapping[str, Sequence[float]] | None) -> list[dict[str, float]]:
     """The Cartesian product of a grid, as a list of ``{name: value}`` (one empty point for no grid)."""
     if not grid:
         return [{}]
     for name, values in grid.items():
-        if name.split(".", 1)[0] not in GRID_GROUPS or "." not in name:
-            raise ValueError(
-                f"grid: parameter names start with one of {[g + '.' for g in GRID_GROUPS]} (the dotted path "
-                f"in PdrParams, Scenario or its ErrorRanges, e.g. pdr.fusion.alpha), got {name!r}"
-            )
+        _check_parameter_name(name, "grid")
         if isinstance(values, str) or not isinstance(values, Sequence) or len(values) == 0:
             raise ValueError(f"grid: {name} needs a non-empty list of values, got {values!r}")
     names = list(grid)
     return [dict(zip(names, map(float, combo), strict=True)) for combo in itertools.product(*grid.values())]
+
+
+def named_points(points: Mapping[str, Mapping[str, float]]) -> list[dict[str, float]]:
+    """Named parameter points (``{name: {parameter: value}}``, e.g. an ablation: each entry the base
+    setting with some parameters changed), checked, in their order, as ``{parameter: value}`` lists."""
+    if not isinstance(points, Mapping) or not points:
+        raise ValueError(
+            f"points: expected a non-empty mapping {{name: {{parameter: value}}}}, got {points!r}"
+        )
+    checked = []
+    for label, overrides in points.items():
+        if not isinstance(overrides, Mapping):
+            raise ValueError(f"points: {label} must map parameter names to values, got {overrides!r}")
+        for name, value in overrides.items():
+            _check_parameter_name(name, f"points: {label}")
+            if isinstance(value, bool) or not isinstance(value, int | float):
+                raise ValueError(f"points: {label}: {name} must be a number, got {value!r}")
+        checked.append({name: float(value) for name, value in overrides.items()})
+    return checked
 
 
 def apply_point(
@@ -214,9 +238,9 @@ def config_hash(description: Mapping) -> str:
     return hashlib.sha256(json.dumps(description, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
-def describe(scenario, params, schemes, grid, num_walks, seed, config) -> dict:
+def describe(scenario, params, schemes, grid, num_walks, seed, config, points=None) -> dict:
     """What identifies a study's results (hashed into ``study.json``; a rerun must match it)."""
-    return {
+    description = {
         "num_walks": num_walks,
         "seed": seed,
         "schemes": list(schemes),
@@ -225,6 +249,9 @@ def describe(scenario, params, schemes, grid, num_walks, seed, config) -> dict:
         "params": _tree_digest(params),
         "config": dict(config or {}),
     }
+    if points:  # named points (absent otherwise, so that the hashes of earlier studies stay valid)
+        description["points"] = {k: {n: float(v) for n, v in p.items()} for k, p in points.items()}
+    return description
 
 
 def _refuse_other_configuration(out_dir: Path, where: str, stored: object, digest: str) -> None:
@@ -281,6 +308,7 @@ def monte_carlo(
     *,
     schemes: Sequence[str] = ("uncalibrated", "initial", "online"),
     grid: Mapping[str, Sequence[float]] | None = None,
+    points: Mapping[str, Mapping[str, float]] | None = None,
     num_walks: int = 20,
     seed: int = 0,
     chunk_size: int = 10,
@@ -296,6 +324,9 @@ def monte_carlo(
         schemes: any of `pdrjax.pdr.SCHEMES`.
         grid: parameter grid, ``{"pdr.<path>" | "sim.<path>" | "magnetics.<field>": [values]}`` (e.g.
             ``pdr.fusion.alpha``, ``sim.sensors.mag_noise_std``).
+        points: instead of a grid, named points ``{name: {parameter: value}}`` (an ablation: each the
+            base setting with the listed parameters changed; ``{}`` the base itself), run in their order;
+            the table's ``point_name`` column holds the name.
         num_walks, seed: walks ``0 … num_walks − 1`` of this seed.
         chunk_size: walks simulated and run at once (memory grows with it, not with ``num_walks``).
         out_dir: where finished chunks are kept (resume); None keeps everything in memory.
@@ -330,13 +361,17 @@ def monte_carlo(
             f" got {keep_walks}"
         )
     keep = sorted({int(w) for w in keep_walks})
-    points = grid_points(grid)
+    if grid and points:
+        raise ValueError("monte_carlo: give a grid or named points, not both")
+    point_names = list(points) if points else None
+    points = named_points(points) if points else grid_points(grid)
     # Applying every point first also validates the grid before any work.
     applied = [apply_point(scenario, params, point) for point in points]
     config = dict(config or {})
     info = provenance()
     report = (lambda msg: print(msg, file=sys.stderr, flush=True)) if progress is True else progress
-    description = describe(scenario, params, schemes, grid, num_walks, seed, config)
+    named = None if point_names is None else dict(zip(point_names, points, strict=True))
+    description = describe(scenario, params, schemes, grid, num_walks, seed, config, points=named)
     chunk_dir = None if out_dir is None else prepare_out_dir(Path(out_dir), description)
     digest = config_hash(description)
 
@@ -350,6 +385,8 @@ def monte_carlo(
         for indices in by_scenario.values()
     ]
     columns = [parameter_columns(*pair) for pair in applied]
+    if point_names is not None:
+        columns = [{"point_name": name, **c} for name, c in zip(point_names, columns, strict=True)]
 
     frames = []
     kept: dict[tuple[int, int], KeptWalk] = {}

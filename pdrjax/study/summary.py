@@ -39,7 +39,10 @@ def bootstrap_ci(
 
 def _parameter_columns(table: pd.DataFrame) -> list[str]:
     """The parameters that tell the points apart (those a grid swept): every parameter column
-    (``pdr.``, ``sim.``, ``magnetics.``) whose value differs between points."""
+    (``pdr.``, ``sim.``, ``magnetics.``) whose value differs between points; for named points (an
+    ablation) their ``point_name`` instead."""
+    if "point_name" in table.columns:
+        return ["point_name"]
     groups = ("pdr", "sim", "magnetics")
     candidates = [c for c in table.columns if c.split(".", 1)[0] in groups]
     per_point = table.groupby("point")[candidates].first() if candidates else None

@@ -188,7 +188,16 @@ def monte_carlo_task(config: Config, out_dir: Path, *, progress: bool = True) ->
     scenario, params = build(config)
     study = config.study
     settings = flatten_settings(config)
-    description = describe(scenario, params, study.schemes, study.grid, study.num_walks, study.seed, settings)
+    description = describe(
+        scenario,
+        params,
+        study.schemes,
+        study.grid,
+        study.num_walks,
+        study.seed,
+        settings,
+        points=study.points,
+    )
     sweeps = [p for p, values in (study.grid or {}).items() if len(values) > 1]
     wanted = ["calibration.png", "trajectories.png", "errors.png", *(f"sweep_{p}.png" for p in sweeps)]
     wanted = wanted if study.figures else []
@@ -204,6 +213,7 @@ def monte_carlo_task(config: Config, out_dir: Path, *, progress: bool = True) ->
             params,
             schemes=study.schemes,
             grid=study.grid,
+            points=study.points or None,
             num_walks=study.num_walks,
             seed=study.seed,
             chunk_size=study.chunk_size,

@@ -11,7 +11,7 @@ from hydra import compose as hydra_compose
 from hydra import initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
 
-from pdrjax.study import TASKS, Config, build, collect, compose, run_task
+from pdrjax.study import TASKS, Config, apply_point, build, collect, compose, run_task
 from pdrjax.study import montecarlo as montecarlo_module
 from pdrjax.study.compose import CONFIG_DIR, register_schema
 
@@ -65,6 +65,25 @@ def test_strategies_are_chosen_by_name():
     assert isinstance(params.alignment.gyro_bias, FactoryCalibrated)
     _, phone = build(compose(["pdr=phone"]))
     assert float(phone.steps.threshold_mps2) == pytest.approx(0.6) and float(phone.length.exponent) == 0.25
+
+
+def test_the_error_budget_removes_one_source_per_point_and_all_of_them_last():
+    config = compose(["experiment=error_budget"])
+    points = config.study.points
+    assert next(iter(points)) == "all_errors" and points["all_errors"] == {}
+    removed = {
+        name: value
+        for label, p in points.items()
+        if label not in ("all_errors", "none")
+        for name, value in p.items()
+    }
+    assert points["none"] == removed and set(removed.values()) == {0.0}
+    with pytest.raises(ValueError, match=r"study\.grid and study\.points exclude each other"):
+        compose(["experiment=error_budget", "+study.grid={pdr.fusion.alpha:[0.5]}"])
+    # Every named parameter exists where the Monte Carlo applies it (checked before any work).
+    scenario, params = build(config)
+    for overrides in points.values():
+        apply_point(scenario, params, overrides)
 
 
 def test_a_typo_fails_at_compose_time_even_with_plus():

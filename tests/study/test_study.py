@@ -79,6 +79,30 @@ def test_one_row_per_walk_scheme_and_point_with_metrics_and_provenance(small_tab
     assert table["fit_ok"].all()
 
 
+def test_named_points_run_one_setting_each_and_label_their_rows(small_table):
+    """Named points (an ablation) instead of a grid: the same walks as the grid of the same values, each
+    point labelled in ``point_name`` and in the summary."""
+    named = monte_carlo(
+        TINY,
+        num_walks=2,
+        chunk_size=2,
+        points={"slow_gyro": {"pdr.fusion.alpha": 0.7}, "fast_gyro": {"pdr.fusion.alpha": 0.9}},
+        seed=3,
+        progress=False,
+    )
+    pd.testing.assert_frame_equal(named[METRICS], small_table[METRICS])
+    assert list(named.groupby("point")["point_name"].first()) == ["slow_gyro", "fast_gyro"]
+    summary = summarize(named)
+    assert "point_name" in summary and "pdr.fusion.alpha" not in summary
+    assert "| slow_gyro | uncalibrated |" in table_markdown(summary)
+    with pytest.raises(ValueError, match="a grid or named points, not both"):
+        monte_carlo(TINY, grid={"pdr.fusion.alpha": [0.7]}, points={"a": {}}, progress=False)
+    with pytest.raises(ValueError, match=r"points: a: parameter names start with one of"):
+        monte_carlo(TINY, points={"a": {"alpha": 0.7}}, progress=False)
+    with pytest.raises(ValueError, match=r"points: a: pdr\.fusion\.alpha must be a number"):
+        monte_carlo(TINY, points={"a": {"pdr.fusion.alpha": "high"}}, progress=False)
+
+
 def test_results_are_deterministic_and_independent_of_the_chunking(small_table, monkeypatch):
     trims = []
     monkeypatch.setattr(montecarlo_module, "release_freed_memory", lambda: trims.append(1) or True)
