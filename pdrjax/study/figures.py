@@ -18,6 +18,7 @@ from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
 from pdrjax.study.files import atomic_write
+from pdrjax.study.summary import PAPER_ORDER
 
 __all__ = [
     "calibration_figure",
@@ -26,6 +27,8 @@ __all__ = [
     "sweep_figure",
     "trajectories_figure",
 ]
+
+_METRIC_LABELS = {"closed_loop_percent": "closed-loop error (%)", "final_error_m": "end-point error (m)"}
 
 _COLORS = {
     "uncalibrated": "tab:red",
@@ -55,60 +58,110 @@ def _figure_and_axes(ax: Axes | None, figsize: tuple[float, float]) -> tuple[Fig
     return fig, fig.subplots()
 
 
-def calibration_figure(recording, fit, *, ax: Sequence[Axes] | None = None) -> Figure:
-    """The calibration-phase magnetometer samples before and after the ellipsoid correction (paper fig. 2).
+def calibration_figure(
+    recording, fit, *, title: str | None = None, ax: Sequence[Axes] | None = None
+) -> Figure:
+    """The calibration-phase magnetometer samples before and after the ellipsoid correction (paper fig. 2),
+    and the distribution of the field strength |B| before and after, beside the fitted |B|.
 
-    Three panels (x–y, x–z, y–z): ``ax`` is ``None`` (a new figure) or a sequence of three axes.
+    With a hard iron of a few µT the raw and corrected clouds of the projections overlap; the |B| panel
+    shows what the correction does then (the spread of |B| shrinks to the noise). Four panels (x–y, x–z,
+    y–z, |B|): ``ax`` is ``None`` (a new figure), or a sequence of three axes (the projections only) or
+    four. ``title`` (e.g. the walk and seed) goes before the fitted field in the title.
     """
     mask = np.asarray(recording.calibration & recording.valid)
     raw = np.asarray(recording.mag)[mask]
     corrected = np.asarray(fit.correct(recording.mag))[mask]
     if ax is None:
-        fig = Figure(figsize=(12, 4))
-        axes = list(fig.subplots(1, 3))
+        fig = Figure(figsize=(16, 4.6), layout="constrained")
+        axes = list(fig.subplots(1, 4))
         own = True
     else:
         axes = list(ax)
-        if len(axes) != 3:
-            raise ValueError(f"calibration_figure: ax must be three axes, got {len(axes)}")
+        if len(axes) not in (3, 4):
+            raise ValueError(f"calibration_figure: ax must be three or four axes, got {len(axes)}")
         fig = axes[0].figure
         own = False
-    for panel, (i, j) in zip(axes, [(0, 1), (0, 2), (1, 2)], strict=True):
-        panel.plot(raw[:, i], raw[:, j], ".", ms=1.5, color="tab:red", label="raw")
-        panel.plot(corrected[:, i], corrected[:, j], ".", ms=1.5, color="tab:green", label="calibrated")
+    for panel, (i, j) in zip(axes[:3], [(0, 1), (0, 2), (1, 2)], strict=True):
+        panel.plot(raw[:, i], raw[:, j], ".", ms=1.5, color=_COLORS["uncalibrated"], label="raw")
+        panel.plot(corrected[:, i], corrected[:, j], ".", ms=1.5, color=_COLORS["online"], label="calibrated")
         panel.set_xlabel(f"m_{'xyz'[i]} (µT)")
         panel.set_ylabel(f"m_{'xyz'[j]} (µT)")
         panel.set_aspect("equal", adjustable="datalim")
         panel.grid(alpha=0.3)
-    axes[0].legend(markerscale=6)
+    axes[0].legend(markerscale=6, loc="upper left", bbox_to_anchor=(0.0, -0.18), ncols=2, frameon=False)
     field = float(fit.field)
-    title = f"Calibration phase: raw vs corrected (|B| fitted {field:.1f} µT)"
+    if len(axes) == 4:
+        magnitude_raw, magnitude = np.linalg.norm(raw, axis=1), np.linalg.norm(corrected, axis=1)
+        bins = np.linspace(
+            min(magnitude_raw.min(), magnitude.min()), max(magnitude_raw.max(), magnitude.max()), 40
+        )
+        for values, scheme, label in (
+            (magnitude_raw, "uncalibrated", "raw"),
+            (magnitude, "online", "calibrated"),
+        ):
+            spread = np.std(values)
+            axes[3].hist(
+                values, bins=bins, color=_COLORS[scheme], alpha=0.6, label=f"{label} (σ {spread:.2f} µT)"
+            )
+        axes[3].axvline(field, color="black", lw=1, label=f"fitted |B| {field:.1f} µT")
+        axes[3].set_xlabel("|B| (µT)")
+        axes[3].set_ylabel("samples")
+        axes[3].grid(alpha=0.3)
+        axes[3].legend(loc="upper left", bbox_to_anchor=(0.0, -0.18), frameon=False)
+    text = "Calibration phase: raw vs corrected" + (f", {title}" if title else "")
+    text += f" (|B| fitted {field:.1f} µT)"
     if own:
-        fig.suptitle(title)
+        fig.suptitle(text)
     else:
-        axes[1].set_title(title)  # not our figure: the middle panel's title, not a suptitle
+        axes[1].set_title(text)  # not our figure: the middle panel's title, not a suptitle
     return fig
 
 
-def trajectories_figure(results: Mapping[str, object], truth, *, ax: Axes | None = None) -> Figure:
-    """Dead-reckoned tracks of each scheme beside the true track (paper fig. 4)."""
-    fig, ax = _figure_and_axes(ax, (6, 6))
+def trajectories_figure(
+    results: Mapping[str, object],
+    truth,
+    *,
+    title: str | None = None,
+    percentiles: Mapping[str, float] | None = None,
+    ax: Axes | None = None,
+) -> Figure:
+    """Dead-reckoned tracks of each scheme beside the true track (paper fig. 4), end points marked.
+
+    ``title`` names the walk (e.g. ``"walk 0, seed 0"``); ``percentiles`` (per scheme, 0–100) say where
+    this walk's closed-loop error lies among all walks of its study, so a reader can tell whether the walk
+    shown is typical. The legend sits outside the axes (it never covers a track)."""
+    fig, ax = _figure_and_axes(ax, (7.5, 6))
     position = np.asarray(truth.position_m)
     walking = np.asarray(truth.step_index)[np.asarray(truth.step_mask)]
     span = slice(walking[0], walking[-1] + 1) if walking.size else slice(None)
     ax.plot(position[span, 0], position[span, 1], color="black", lw=2, label="truth")
+    ax.plot(*position[span][-1, :2], "ks", ms=6, mfc="none", label="true end")
     for scheme, result in results.items():
         mask = np.asarray(result.steps.mask)
         track = np.concatenate([np.zeros((1, 2)), np.asarray(result.positions_m)[mask]])
-        label = f"{scheme} ({float(result.closed_loop_percent):.2f} %)"
-        ax.plot(track[:, 0], track[:, 1], color=_COLORS.get(scheme), lw=1.2, label=label)
-    ax.plot(0, 0, "k*", ms=10)
+        label = f"{scheme} ({float(result.closed_loop_percent):.2f} %"
+        if percentiles and scheme in percentiles:
+            label += f", percentile {percentiles[scheme]:.0f}"
+        color = _COLORS.get(scheme)
+        line = ax.plot(track[:, 0], track[:, 1], color=color, lw=1.2, label=label + ")")[0]
+        ax.plot(*track[-1], "o", ms=5, color=line.get_color())
+    ax.plot(0, 0, "k*", ms=10, label="start")
     ax.set_xlabel("east (m)")
     ax.set_ylabel("north (m)")
     ax.set_aspect("equal", adjustable="datalim")
     ax.grid(alpha=0.3)
-    ax.legend(title="scheme (closed-loop error)", fontsize=8)
+    if title:
+        ax.set_title(title)
+    legend_title = "scheme (closed-loop error" + (", its percentile over the walks)" if percentiles else ")")
+    ax.legend(title=legend_title, fontsize=8, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0)
     return fig
+
+
+def _scheme_order(schemes) -> list[str]:
+    """The paper's order (uncalibrated, initial, online) first, then any other scheme as found."""
+    present = list(dict.fromkeys(schemes))
+    return [s for s in PAPER_ORDER if s in present] + [s for s in present if s not in PAPER_ORDER]
 
 
 def error_distribution_figure(
@@ -118,9 +171,10 @@ def error_distribution_figure(
     paper: Mapping[str, float] | None = None,
     ax: Axes | None = None,
 ) -> Figure:
-    """Distribution of ``metric`` per scheme over the walks (first parameter point), with the paper's values."""
+    """Distribution of ``metric`` per scheme over the walks (first parameter point), with the paper's
+    values; schemes in the paper's order (uncalibrated, initial, online), then the others."""
     first = table[table["point"] == table["point"].min()]
-    schemes = list(dict.fromkeys(first["scheme"]))
+    schemes = _scheme_order(first["scheme"])
     data = [first.loc[first["scheme"] == s, metric].to_numpy(float) for s in schemes]
     fig, ax = _figure_and_axes(ax, (6, 4))
     ax.boxplot(data, showfliers=True)
@@ -135,13 +189,15 @@ def error_distribution_figure(
             color=_COLORS.get(scheme),
         )
         if paper and scheme in paper:
-            ax.plot(k, paper[scheme], "kD", ms=6, label="paper" if k == 1 else None)
+            ax.plot(
+                k, paper[scheme], "kD", ms=6, label="paper" if not ax.get_legend_handles_labels()[0] else None
+            )
     ax.set_yscale("log")
-    ax.set_ylabel(metric.replace("_", " "))
+    ax.set_ylabel(_METRIC_LABELS.get(metric, metric.replace("_", " ")))
     ax.set_title(f"{len(set(first['walk']))} walks")
     ax.grid(alpha=0.3, which="both")
     if paper:
-        ax.legend()
+        ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0)
     return fig
 
 

@@ -25,6 +25,7 @@ from pathlib import Path
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import pandas as pd
 
 from pdrjax.study import figures
@@ -233,11 +234,24 @@ def monte_carlo_task(config: Config, out_dir: Path, *, progress: bool = True) ->
 
 
 def _figures(walk: KeptWalk, table, summary, sweeps: list[str], paths: list[Path]) -> list[Path]:
-    """The task's figures, of walk ``study.figure_walk`` at the first parameter point."""
+    """The task's figures, of walk ``study.figure_walk`` at the first parameter point (named, with where
+    its errors lie among the study's walks)."""
     any_result = next(iter(walk.results.values()))
+    rows = table[table["point"] == walk.point]
+    seed = int(rows["seed"].iloc[0])
+    percentiles = {}
+    for scheme, result in walk.results.items():
+        errors = rows.loc[rows["scheme"] == scheme, "closed_loop_percent"].to_numpy(float)
+        percentiles[scheme] = 100.0 * float(np.mean(errors <= float(result.closed_loop_percent)))
+    name = f"walk {walk.walk}, seed {seed}"
     drawn = [
-        figures.calibration_figure(walk.recording, any_result.fit),
-        figures.trajectories_figure(walk.results, walk.truth),
+        figures.calibration_figure(walk.recording, any_result.fit, title=name),
+        figures.trajectories_figure(
+            walk.results,
+            walk.truth,
+            title=f"{name} (of {rows['walk'].nunique()} walks)",
+            percentiles=percentiles,
+        ),
         figures.error_distribution_figure(table, paper=PAPER_CLOSED_LOOP_PERCENT),
         *(figures.sweep_figure(summary, p) for p in sweeps),
     ]

@@ -7,6 +7,7 @@ from types import SimpleNamespace
 import numpy as np
 import pandas as pd
 import pytest
+from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from pdrjax.study.figures import (
@@ -89,9 +90,37 @@ def test_each_figure_is_returned_without_a_path():
     for fig in figures:
         assert isinstance(fig, Figure)
         assert fig.axes and all(_drawn(ax) for ax in fig.axes)
-    assert len(figures[0].axes) == 3
+    assert len(figures[0].axes) == 4  # three projections and the |B| distribution
     assert figures[0].get_suptitle().startswith("Calibration phase")
     assert figures[2].axes[0].get_title() == "4 walks"
+
+
+def test_figures_say_what_a_reader_needs():
+    recording, fit = _recording_and_fit()
+    results, truth = _results_and_truth()
+    calibration = calibration_figure(recording, fit, title="walk 3, seed 0")
+    assert "walk 3, seed 0" in calibration.get_suptitle()
+    magnitude = calibration.axes[3]
+    assert magnitude.get_xlabel() == "|B| (µT)"
+    entries = {t.get_text().split(" (")[0] for t in magnitude.get_legend().get_texts()}
+    assert entries == {"raw", "calibrated", "fitted |B| 45.0 µT"}
+    # The trajectories name the walk, mark each end point and say how typical the walk is.
+    tracks = trajectories_figure(results, truth, title="walk 3, seed 0", percentiles={"online": 12.0})
+    ax = tracks.axes[0]
+    assert ax.get_title() == "walk 3, seed 0"
+    labels = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert "online (2.50 %, percentile 12)" in labels and "true end" in labels and "start" in labels
+    ends = [line for line in ax.lines if line.get_marker() == "o"]
+    assert len(ends) == len(results)
+    # The legend sits outside the axes, so it covers no track.
+    FigureCanvasAgg(tracks).draw()
+    assert ax.get_legend().get_window_extent().x0 >= ax.get_window_extent().x1
+    # The error figure orders schemes as the paper does and labels its axis with the unit.
+    table = _table().replace({"gyro_only": "initial"})
+    errors = error_distribution_figure(table, paper={"online": 2.0})
+    ax = errors.axes[0]
+    assert [t.get_text() for t in ax.get_xticklabels()] == ["uncalibrated", "initial", "online"]
+    assert ax.get_ylabel() == "closed-loop error (%)"
 
 
 def test_figures_draw_into_given_axes():
@@ -104,7 +133,7 @@ def test_figures_draw_into_given_axes():
     assert all(_drawn(ax) for ax in axes[0]) and not any(_drawn(ax) for ax in axes[1])
     assert fig.get_suptitle() == ""  # not its figure: the title goes on an axes
     assert axes[0][1].get_title().startswith("Calibration phase")
-    with pytest.raises(ValueError, match="three axes"):
+    with pytest.raises(ValueError, match="three or four axes"):
         calibration_figure(recording, fit, ax=axes[1][:2])
 
     for draw in (
