@@ -9,6 +9,7 @@ defaults:
   - data: none
   - study: default
   - experiment: paper
+  - reading: ours
   - _self_
 
 hydra:

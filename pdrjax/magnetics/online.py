@@ -480,12 +480,16 @@ class ResidualBiasFilter(eqx.Module):
         gate_probability: χ²(1) probability of the innovation gate used where the filter is *held*
             under magnetic disturbances (`pdrjax.pdr.Robust`); the paper's online scheme (Eq. 33)
             learns from every walking sample (static).
+        redraw: the measurement update's sigma points redrawn from the predicted mean and covariance
+            (default), or the propagated ones reused, as the paper's Eq. 17 may be read (static; the
+            two agree for this random-walk model up to the process noise added between them).
     """
 
     process_std_uT: Float[Array, ""] = number(DEFAULT_PROCESS_STD_UT)
     measurement_std_uT: Float[Array, ""] = number(DEFAULT_MEASUREMENT_STD_UT)
     initial_std_uT: Float[Array, ""] = number(DEFAULT_INITIAL_STD_UT)
     gate_probability: float = eqx.field(default=DEFAULT_GATE_PROBABILITY, static=True)
+    redraw: bool = eqx.field(default=True, static=True)
 
     def __check_init__(self):
         require(self, "process_std_uT", lambda v: v > 0, "positive (µT per sample)")
@@ -513,4 +517,5 @@ class ResidualBiasFilter(eqx.Module):
             initial_std_uT=self.initial_std_uT,
             mask=mask,
             gate_probability=self.gate_probability if gated else None,
+            redraw=self.redraw,
         )

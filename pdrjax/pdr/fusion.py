@@ -98,20 +98,24 @@ class Eq33(HeadingFusion):
       it falls back to the gyro here too (a magnetic heading far from the current one is not trusted).
 
     The weighted sum is taken on the circle, ``ψ_g,k + β/(α+β)·(ψ_m,k − ψ_g,k)`` wrapped, which equals
-    the written form when α + β = 1. The gate compares magnitudes (the written ``≤ Δψ_g`` fails for
-    every left turn otherwise). α, β, λ are not given by the paper.
+    the written form when α + β = 1. The gate compares magnitudes by default (``gate="magnitude"``:
+    the written ``≤ Δψ_g`` fails for every left turn otherwise); ``gate="as_written"`` compares with the
+    signed gyro change, as printed. α, β, λ are not given by the paper.
 
     Attributes:
         alpha, beta: the weights α (gyro) and β (magnetometer), ≥ 0 and not both 0.
         lam: the threshold λ, rad.
         angle_width_rad: the width of both gates' sigmoids in the relaxed pipeline, rad.
+        gate: ``"magnitude"`` (``|Δψ_m| ≤ |Δψ_g|``) or ``"as_written"`` (``|Δψ_m| ≤ Δψ_g``) (static).
     """
 
     alpha: Float[Array, ""] = number(0.8)
     beta: Float[Array, ""] = number(0.2)
     lam: Float[Array, ""] = number(0.35)
     angle_width_rad: Float[Array, ""] = number(0.005)
+    gate: str = eqx.field(default="magnitude", static=True)
     name: ClassVar[str] = "eq33"
+    GATES: ClassVar[tuple[str, ...]] = ("magnitude", "as_written")
 
     def __check_init__(self):
         require(self, "alpha", lambda v: v >= 0, "≥ 0")
@@ -119,6 +123,8 @@ class Eq33(HeadingFusion):
         if not is_traced(self.alpha, self.beta) and not float(self.alpha) + float(self.beta) > 0:
             raise ValueError("Eq33: alpha and beta must not both be 0")
         require(self, "lam", lambda v: v >= 0, "≥ 0 rad")
+        if self.gate not in self.GATES:
+            raise ValueError(f"Eq33: gate must be one of {list(self.GATES)}, got {self.gate!r}")
         require(self, "angle_width_rad", lambda v: v >= 0, "≥ 0 (0 is the exact test)")
 
     def update(self, context, heading, gyro_heading, gyro_change, mag_heading, mag_change, index, *, relaxed):
@@ -129,7 +135,8 @@ class Eq33(HeadingFusion):
             jnp.asarray(self.alpha, dtype) + jnp.asarray(self.beta, dtype)
         )
         predicted = heading + gyro_change
-        consistent = gate(jnp.abs(gyro_change) - jnp.abs(mag_change), width, inclusive=True) * gate(
+        gyro_bound = jnp.abs(gyro_change) if self.gate == "magnitude" else gyro_change
+        consistent = gate(gyro_bound - jnp.abs(mag_change), width, inclusive=True) * gate(
             self.lam - jnp.abs(angle_diff(mag_heading, heading)), width
         )
         return wrap_angle(predicted + consistent * weight * angle_diff(mag_heading, predicted)), consistent

@@ -157,14 +157,16 @@ class LengthConfig:
 
 @dataclass
 class FusionConfig:
-    """``rule``: a `FUSIONS` name (``eq33``, the paper's, or ``robust``); α, β, λ and the gate width are
-    `Eq33`'s (the robust fusion uses its own defaults, `pdrjax.pdr.Robust`)."""
+    """``rule``: a `FUSIONS` name (``eq33``, the paper's, or ``robust``); α, β, λ, the gate width and the
+    gate's reading (``magnitude`` or ``as_written``) are `Eq33`'s (the robust fusion uses its own
+    defaults, `pdrjax.pdr.Robust`)."""
 
     rule: str = Eq33.name
     alpha: float = _default(Eq33, "alpha")
     beta: float = _default(Eq33, "beta")
     lam: float = _default(Eq33, "lam")
     angle_width_rad: float = _default(Eq33, "angle_width_rad")
+    gate: str = _default(Eq33, "gate")
 
 
 @dataclass
@@ -175,6 +177,7 @@ class BiasFilterConfig:
     measurement_std_uT: float = _default(ResidualBiasFilter, "measurement_std_uT")
     initial_std_uT: float = _default(ResidualBiasFilter, "initial_std_uT")
     gate_probability: float = _default(ResidualBiasFilter, "gate_probability")
+    redraw: bool = _default(ResidualBiasFilter, "redraw")
 
 
 @dataclass

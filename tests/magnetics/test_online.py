@@ -9,8 +9,8 @@ from _motion import FIELD_NAV, FIELD_UT, tumbling_field
 
 from pdrjax import geometry
 from pdrjax.filters import CubatureSigmaPoints, MerweSigmaPoints
+from pdrjax.magnetics import ResidualBiasFilter, track_residual_bias
 from pdrjax.magnetics import online as online_module
-from pdrjax.magnetics import track_residual_bias
 
 NOISE_UT = 0.5
 
@@ -196,6 +196,17 @@ def test_yaw_only_observability():
     seen = np.asarray(jnp.mean(straight_samples, axis=0) - straight.bias_uT[-1])
     assert abs(eigenvectors[:, 0] @ seen) / np.linalg.norm(seen) > 0.999  # the only well-observed direction
     assert eigenvalues[1] > 100 * eigenvalues[0]
+
+
+def test_the_pipeline_stage_passes_its_sigma_point_choice_on():
+    samples = tumbling_field(jr.PRNGKey(16), 400) + jnp.array([[5.0, -3.0, 2.0]])
+    for redraw in (True, False):
+        stage = ResidualBiasFilter(redraw=redraw).track(samples, reference_field_uT=FIELD_UT)
+        direct = track_residual_bias(samples, reference_field=FIELD_UT, redraw=redraw)
+        np.testing.assert_array_equal(stage.bias_uT, direct.bias_uT)
+    reused = ResidualBiasFilter(redraw=False).track(samples, reference_field_uT=FIELD_UT)
+    redrawn = ResidualBiasFilter().track(samples, reference_field_uT=FIELD_UT)
+    assert not np.array_equal(reused.bias_uT, redrawn.bias_uT)  # the choice reaches the filter
 
 
 @pytest.mark.parametrize(

@@ -171,6 +171,23 @@ def test_fusion_cases_and_wrapping():
     assert bool(jnp.all(fused))
 
 
+def test_the_as_written_gate_refuses_every_left_turn():
+    """Eq. 33's first test by magnitude (ours) fuses a left turn the magnetometer agrees with; as printed,
+    with the signed gyro change, it cannot (|Δψ_m| ≤ Δψ_g < 0 never holds)."""
+    kwargs = dict(alpha=0.8, beta=0.2, lam=0.35)
+    mask = jnp.ones(3, bool)
+    left = jnp.array([-0.1, -0.2, -0.3])  # heading decreasing: a left (counter-clockwise) turn
+    _, fused = fuse_heading(left, left + 0.01, mask, 0.0, 0.0, 0.0, **kwargs)
+    assert bool(jnp.all(fused))
+    _, fused = fuse_heading(left, left + 0.01, mask, 0.0, 0.0, 0.0, gate="as_written", **kwargs)
+    assert not bool(jnp.any(fused))
+    right = -left
+    _, fused = fuse_heading(right, right + 0.01, mask, 0.0, 0.0, 0.0, gate="as_written", **kwargs)
+    assert bool(jnp.all(fused[1:]))  # the first step's magnetic change is 0.11 > 0.1: refused either way
+    with pytest.raises(ValueError, match=r"Eq33: gate must be one of \['magnitude', 'as_written'\]"):
+        Eq33(gate="signed")
+
+
 def test_step_length_is_tau_times_root_of_the_swing():
     fs, cadence, amplitude = 100.0, 2.0, 1.5
     t = np.arange(1000) / fs

@@ -86,6 +86,27 @@ def test_the_error_budget_removes_one_source_per_point_and_all_of_them_last():
         apply_point(scenario, params, overrides)
 
 
+def test_each_reading_of_the_paper_changes_what_it_says_and_nothing_else():
+    """configs/reading: the interpretation ledger's alternatives, one change each from the defaults."""
+    from pdrjax.params import flatten
+
+    readings = sorted(p.stem for p in (CONFIG_DIR / "reading").glob("*.yaml"))
+    assert "ours" in readings and len(readings) >= 10
+    _, ours = build(compose([]))
+    base = flatten(ours, "pdr")
+    assert flatten(build(compose(["reading=ours"]))[1], "pdr") == base
+    changed = {}
+    for reading in readings:
+        params = flatten(build(compose([f"reading={reading}"]))[1], "pdr")
+        changed[reading] = {k: v for k, v in params.items() if base.get(k) != v}
+    assert changed["ours"] == {}
+    assert changed["gate_as_written"] == {"pdr.fusion.gate": "as_written"}
+    assert changed["eq17_propagated_sigma_points"] == {"pdr.bias_filter.redraw": False}
+    assert set(changed["weights_90_10"]) == {"pdr.fusion.alpha", "pdr.fusion.beta"}
+    assert changed["no_still_phase_gyro_bias"] == {"pdr.alignment.gyro_bias": "none"}
+    assert all(changed[r] for r in readings if r != "ours")
+
+
 def test_a_typo_fails_at_compose_time_even_with_plus():
     with pytest.raises(Exception, match="num_walk"):
         compose(["study.num_walk=3"])

@@ -1,0 +1,5 @@
+# @package _global_
+# λ = 40° (the paper gives no value; ours 0.35 rad = 20°).
+pdr:
+  fusion:
+    lam: 0.698
