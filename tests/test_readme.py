@@ -78,6 +78,10 @@ def overrides_of(command: str) -> list[str] | None:
         key, _, value = arg.partition("=")
         if "," in value and not value.startswith(("[", "{")):
             arg = f"{key}={value.split(',')[0]}"  # a multirun sweep: compose one of its jobs
+        elif value.startswith("glob(") and value.endswith(")"):  # a sweep over a group's files: the first
+            choices = sorted((ROOT / "configs" / key).glob(f"{value[5:-1]}.yaml"))
+            assert choices, f"{command!r}: no configs/{key}/ file matches {value}"
+            arg = f"{key}={choices[0].stem}"
         kept.append(arg)
     return kept
 
