@@ -12,8 +12,9 @@ from pathlib import Path
 
 import pandas as pd
 
+from pdrjax.study.figures import points_figure, save_figure
 from pdrjax.study.files import atomic_write, damaged_files
-from pdrjax.study.summary import summarize
+from pdrjax.study.summary import PAPER_CLOSED_LOOP_PERCENT, summarize
 
 __all__ = ["collect", "collect_summary", "main"]
 
@@ -82,6 +83,22 @@ def main(argv: list[str] | None = None) -> None:
         atomic_write(directory / name, lambda tmp, frame=frame: frame.to_csv(tmp, index=False))
     print(f"{len(table)} rows from {table['job'].nunique()} jobs -> {directory / 'collected.csv'}")
     print(f"summary per job and point -> {directory / 'collected_summary.csv'}")
+    if summary["point"].nunique() == 1 and "closed_loop_percent" in table:
+        labelled = summary.assign(job=summary["job"].map(_short_job_names(summary["job"])))
+        figure = points_figure(labelled, "job", paper=PAPER_CLOSED_LOOP_PERCENT)
+        print(f"medians per job -> {save_figure(figure, directory / 'collected.png')}")
+
+
+def _short_job_names(jobs: pd.Series) -> dict[str, str]:
+    """Job folder names without the overrides every job shares (``reading=x,study.num_walks=100`` → ``x``
+    when only the reading differs)."""
+    parts = {job: job.split(",") for job in dict.fromkeys(jobs)}
+    shared = set.intersection(*(set(p) for p in parts.values())) if parts else set()
+    names = {}
+    for job, items in parts.items():
+        kept = [item for item in items if item not in shared] or items
+        names[job] = ",".join(item.split("=", 1)[1] if len(kept) == 1 else item for item in kept)
+    return names
 
 
 if __name__ == "__main__":

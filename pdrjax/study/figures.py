@@ -23,6 +23,7 @@ from pdrjax.study.summary import PAPER_ORDER
 __all__ = [
     "calibration_figure",
     "error_distribution_figure",
+    "points_figure",
     "save_figure",
     "sweep_figure",
     "trajectories_figure",
@@ -198,6 +199,39 @@ def error_distribution_figure(
     ax.grid(alpha=0.3, which="both")
     if paper:
         ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0)
+    return fig
+
+
+def points_figure(
+    summary: pd.DataFrame,
+    label: str = "point_name",
+    *,
+    paper: Mapping[str, float] | None = None,
+    metric_label: str = "closed-loop error (%)",
+    ax: Axes | None = None,
+) -> Figure:
+    """Median and 95 % bootstrap CI of the median of each scheme, one row per named point (an ablation,
+    a ledger of readings: ``label`` is the summary's column that names them, e.g. ``point_name`` or a
+    collected multirun's ``job``), the paper's values as dashed lines. Rows in the summary's order."""
+    if label not in summary:
+        raise ValueError(f"points_figure: the summary has no column {label!r}")
+    labels = list(dict.fromkeys(summary[label]))
+    schemes = _scheme_order(summary["scheme"])
+    fig, ax = _figure_and_axes(ax, (7.5, 0.45 * len(labels) + 1.5))
+    offsets = np.linspace(-0.25, 0.25, len(schemes)) if len(schemes) > 1 else np.zeros(1)
+    for offset, scheme in zip(offsets, schemes, strict=True):
+        rows = summary[summary["scheme"] == scheme].set_index(label).reindex(labels)
+        y = np.arange(len(labels)) + offset
+        error = [rows["median"] - rows["ci_low"], rows["ci_high"] - rows["median"]]
+        ax.errorbar(rows["median"], y, xerr=error, fmt="o", ms=4, color=_COLORS.get(scheme), label=scheme)
+        if paper and scheme in paper:
+            ax.axvline(paper[scheme], color=_COLORS.get(scheme), ls="--", lw=1, label=f"paper, {scheme}")
+    ax.set_yticks(np.arange(len(labels)), labels)
+    ax.invert_yaxis()  # the first point on top
+    ax.set_xscale("log")
+    ax.set_xlabel(metric_label)
+    ax.grid(alpha=0.3, which="both", axis="x")
+    ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0, fontsize=8)
     return fig
 
 

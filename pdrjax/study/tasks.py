@@ -185,7 +185,8 @@ def _output(
 def monte_carlo_task(config: Config, out_dir: Path, *, progress: bool = True) -> TaskOutput:
     """The paper's Monte Carlo (and its sweeps): `pdrjax.study.monte_carlo` over ``config.study``'s
     walks, schemes and grid; Table 1 beside the paper's values; figures ``calibration.png`` (paper
-    fig. 2), ``trajectories.png`` (fig. 4), ``errors.png`` and, for grids, ``sweep_<parameter>.png``."""
+    fig. 2), ``trajectories.png`` (fig. 4), ``errors.png`` and, for grids, ``sweep_<parameter>.png``, for
+    named points ``points.png``."""
     scenario, params = build(config)
     study = config.study
     settings = flatten_settings(config)
@@ -201,6 +202,7 @@ def monte_carlo_task(config: Config, out_dir: Path, *, progress: bool = True) ->
     )
     sweeps = [p for p, values in (study.grid or {}).items() if len(values) > 1]
     wanted = ["calibration.png", "trajectories.png", "errors.png", *(f"sweep_{p}.png" for p in sweeps)]
+    wanted += ["points.png"] if study.points else []
     wanted = wanted if study.figures else []
     drawn = all((out_dir / name).exists() for name in wanted)
     table = finished(out_dir, description)
@@ -255,6 +257,8 @@ def _figures(walk: KeptWalk, table, summary, sweeps: list[str], paths: list[Path
         figures.error_distribution_figure(table, paper=PAPER_CLOSED_LOOP_PERCENT),
         *(figures.sweep_figure(summary, p) for p in sweeps),
     ]
+    if "point_name" in summary:
+        drawn.append(figures.points_figure(summary, paper=PAPER_CLOSED_LOOP_PERCENT))
     return [figures.save_figure(fig, path) for fig, path in zip(drawn, paths, strict=True)]
 
 

@@ -237,6 +237,7 @@ def test_end_to_end_multirun_writes_tables_and_figures_and_a_rerun_skips(tmp_pat
     assert collected.returncode == 0, collected.stderr[-2000:]
     summary = pd.read_csv(sweep / "collected_summary.csv")
     assert len(summary) == 2 * 3 and set(summary["pdr.fusion.alpha"]) == {0.7, 0.9}
+    assert (sweep / "collected.png").exists()  # medians per job, the shared overrides left out
     # Resume: the finished job is loaded, not recomputed.
     again = run_task(compose([*point, "pdr.fusion.alpha=0.7"]), jobs[0], progress=False)
     assert again.skipped and len(again.table) == len(table)

@@ -13,6 +13,7 @@ from matplotlib.figure import Figure
 from pdrjax.study.figures import (
     calibration_figure,
     error_distribution_figure,
+    points_figure,
     save_figure,
     sweep_figure,
     trajectories_figure,
@@ -181,3 +182,22 @@ assert backend() == before, (before, backend())
 assert "matplotlib.pyplot" not in sys.modules
 """
     subprocess.run([sys.executable, "-c", code], check=True, timeout=300)
+
+
+def test_points_figure_draws_a_row_per_named_point_in_order():
+    summary = pd.DataFrame(
+        [
+            {"point_name": name, "scheme": scheme, "median": m, "ci_low": 0.9 * m, "ci_high": 1.1 * m}
+            for name, m in (("all_errors", 1.0), ("no_noise", 0.5), ("none", 0.2))
+            for scheme in ("online", "uncalibrated", "initial")
+        ]
+    )
+    fig = points_figure(summary, paper={"online": 0.34})
+    ax = fig.axes[0]
+    assert [t.get_text() for t in ax.get_yticklabels()] == ["all_errors", "no_noise", "none"]
+    labels = ax.get_legend_handles_labels()[1]
+    assert [x for x in labels if not x.startswith("paper")] == ["uncalibrated", "initial", "online"]
+    assert "paper, online" in labels
+    assert ax.get_xlabel() == "closed-loop error (%)" and ax.get_xscale() == "log"
+    with pytest.raises(ValueError, match="no column 'job'"):
+        points_figure(summary, "job")

@@ -339,3 +339,12 @@ def test_collect_refuses_a_damaged_table_or_chunk_naming_it(tmp_path):
     (tmp_path / "a=2" / "results.csv.check.json").unlink()
     with pytest.raises(ValueError, match=r"a=2/results\.csv: it has no checksum file"):
         collect(tmp_path)
+
+
+def test_collected_jobs_are_named_by_what_differs():
+    from pdrjax.study.collect import _short_job_names
+
+    jobs = pd.Series(["reading=a,study.num_walks=100", "reading=b,study.num_walks=100"])
+    assert _short_job_names(jobs) == {jobs[0]: "a", jobs[1]: "b"}
+    two = pd.Series(["x=1,y=2", "x=1,y=3", "x=2,y=3"])
+    assert _short_job_names(two) == {"x=1,y=2": "x=1,y=2", "x=1,y=3": "x=1,y=3", "x=2,y=3": "x=2,y=3"}
