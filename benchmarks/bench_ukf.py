@@ -2,7 +2,8 @@
 
 Measures filter steps per second (walks × samples / wall time) of
 
-- pdrjax ``track_residual_bias`` vmapped over walks, closed-form path (the default) and generic path
+- pdrjax ``track_residual_bias`` vmapped over walks, closed-form path (the default; sharded over the host
+  devices, and as the plain ``jit(vmap)`` on one device that a user's call gets) and generic path
   (`pdrjax.filters.ukf_filter`);
 - dynamax's ``unscented_kalman_filter`` vmapped over walks (a JAX UKF);
 - filterpy's ``UnscentedKalmanFilter`` (per-step Python), one walk at a time;
@@ -11,7 +12,8 @@ on the same simulated data (a sensor tumbling about a wandering axis, a drifting
 50 µT field), with the same sigma points (Julier, κ = 0) and noises, in one run. Slow baselines are timed
 on a subset of walks (and filterpy on a shorter prefix) and reported as steps/s; the agreement of every
 implementation's final bias estimate with pdrjax's (on the walks they share) is printed beside its speed.
-Compile time is reported separately from the steady-state run. The speed rows return the filtered
+Compile time is reported separately; every row is compiled first and then timed in ``--rounds``
+interleaved rounds (default 3), best of each, with the load average printed before each round. The speed rows return the filtered
 means only (dynamax is asked for ``filtered_means`` alone); a second pdrjax row returns the full
 `BiasTrack` (covariances, corrected field, NIS, flags), whose writing dominates at this size.
 
@@ -36,6 +38,7 @@ def parse_args():
     parser.add_argument("--generic-walks", type=int, default=200)
     parser.add_argument("--dynamax-walks", type=int, default=200)
     parser.add_argument("--filterpy-samples", type=int, default=2000)
+    parser.add_argument("--rounds", type=int, default=3, help="interleaved rounds (best of each is reported)")
     parser.add_argument(
         "--devices",
         type=int,
@@ -119,8 +122,10 @@ def timed(fn, *args):
     return out, time.perf_counter() - start
 
 
-def bench_pdrjax(samples, implementation, means_only=False):
-    """Vmapped pdrjax filter; ``means_only`` returns just the bias track (as dynamax is asked to)."""
+def prepare_pdrjax(samples, implementation, means_only=False, shard=True):
+    """The vmapped pdrjax filter, compiled: ``(fn, input, compile seconds)``; ``means_only`` returns just
+    the bias track (as dynamax is asked to); ``shard=False`` is the plain ``jit(vmap)`` a user's call gets
+    (one device)."""
 
     def run(batch):
         track = track_residual_bias(
@@ -133,13 +138,13 @@ def bench_pdrjax(samples, implementation, means_only=False):
         )
         return track.bias_uT if means_only else track
 
-    fn, samples = sharded_jit(run, samples)
+    fn, samples = sharded_jit(run, samples) if shard else (jax.jit(jax.vmap(run)), samples)
     _, first = timed(fn, samples)
-    track, steady = timed(fn, samples)
-    return track, first - steady, steady
+    _, steady = timed(fn, samples)
+    return fn, samples, first - steady
 
 
-def bench_dynamax(samples):
+def prepare_dynamax(samples):
     from dynamax.nonlinear_gaussian_ssm import ParamsNLGSSM, UKFHyperParams, unscented_kalman_filter
 
     model, observation = residual_bias_model(
@@ -165,8 +170,8 @@ def bench_dynamax(samples):
 
     fn, samples = sharded_jit(run, samples)
     _, first = timed(fn, samples)
-    means, steady = timed(fn, samples)
-    return means, first - steady, steady
+    _, steady = timed(fn, samples)
+    return fn, samples, first - steady
 
 
 def bench_filterpy(walk):
@@ -206,37 +211,68 @@ def main():
         jax.jit(jax.vmap(lambda k: simulate(k, num_samples, dtype)))(jr.split(jr.PRNGKey(0), walks))
     )
 
-    rows = []
-    means, compile_s, steady = bench_pdrjax(samples, "closed_form", means_only=True)
-    reference = np.asarray(means[:, -1])
-    rows.append(("pdrjax closed-form (vmap)", walks, num_samples, steady, compile_s, 0.0))
-    track, compile_s, steady = bench_pdrjax(samples, "closed_form")
-    diff = float(np.max(np.abs(np.asarray(track.bias_uT[:, -1]) - reference)))
-    rows.append(("pdrjax closed-form, full BiasTrack output", walks, num_samples, steady, compile_s, diff))
-    del track
-
+    # Every row compiled first, then timed in interleaved rounds (best of each): a load spike on the
+    # shared machine hits one round, not one row.
+    prepared = {}  # name: (fn, input, walks, samples, compile s)
+    prepared["pdrjax closed-form (vmap)"] = (
+        *prepare_pdrjax(samples, "closed_form", True),
+        walks,
+        num_samples,
+    )
+    if len(jax.devices()) > 1:
+        prepared["pdrjax closed-form, plain jit(vmap), 1 device"] = (
+            *prepare_pdrjax(samples, "closed_form", True, shard=False),
+            walks,
+            num_samples,
+        )
+    prepared["pdrjax closed-form, full BiasTrack output"] = (
+        *prepare_pdrjax(samples, "closed_form"),
+        walks,
+        num_samples,
+    )
     sub = min(ARGS.generic_walks, walks)
-    generic, compile_s, steady_g = bench_pdrjax(samples[:sub], "generic", means_only=True)
-    diff = float(np.max(np.abs(np.asarray(generic[:, -1]) - reference[:sub])))
-    rows.append(("pdrjax generic ukf_filter (vmap)", sub, num_samples, steady_g, compile_s, diff))
-
+    prepared["pdrjax generic ukf_filter (vmap)"] = (
+        *prepare_pdrjax(samples[:sub], "generic", True),
+        sub,
+        num_samples,
+    )
     sub = min(ARGS.dynamax_walks, walks)
     try:
-        means, compile_s, steady_d = bench_dynamax(samples[:sub])
-        diff = float(np.max(np.abs(np.asarray(means[:, -1]) - reference[:sub])))
-        rows.append(("dynamax unscented_kalman_filter (vmap)", sub, num_samples, steady_d, compile_s, diff))
+        prepared["dynamax unscented_kalman_filter (vmap)"] = (
+            *prepare_dynamax(samples[:sub]),
+            sub,
+            num_samples,
+        )
     except ImportError:
         print("dynamax not installed: pip install dynamax (make bench installs it)")
-
     prefix = min(ARGS.filterpy_samples, num_samples)
-    final, seconds = bench_filterpy(samples[0, :prefix])
-    short, _, _ = bench_pdrjax(samples[:1, :prefix], "closed_form")
+    filterpy_name = "filterpy UnscentedKalmanFilter (1 walk, Python)"
+    best = {name: float("inf") for name in [*prepared, filterpy_name]}
+    outputs = {}
+    for round_index in range(ARGS.rounds):
+        print(f"round {round_index + 1}: load average {os.getloadavg()[0]:.2f}")
+        for name, (fn, data, *_rest) in prepared.items():
+            outputs[name], seconds = timed(fn, data)
+            best[name] = min(best[name], seconds)
+        final, seconds = bench_filterpy(samples[0, :prefix])
+        best[filterpy_name] = min(best[filterpy_name], seconds)
+
+    reference = np.asarray(outputs["pdrjax closed-form (vmap)"][:, -1])
+    rows = []
+    for name, (_fn, _data, compile_s, w, t) in prepared.items():
+        out = outputs[name]
+        final_bias = np.asarray((out.bias_uT if hasattr(out, "bias_uT") else out)[:, -1])
+        diff = float(np.max(np.abs(final_bias - reference[:w])))
+        rows.append((name, w, t, best[name], compile_s, diff))
+    short_fn, short_data, _ = prepare_pdrjax(samples[:1, :prefix], "closed_form")
+    short, _ = timed(short_fn, short_data)
     diff = float(np.max(np.abs(final - np.asarray(short.bias_uT[0, -1]))))
-    rows.append(("filterpy UnscentedKalmanFilter (1 walk, Python)", 1, prefix, seconds, 0.0, diff))
+    rows.append((filterpy_name, 1, prefix, best[filterpy_name], 0.0, diff))
+    del outputs
 
     print()
     print(
-        f"{'implementation':50s} {'walks':>6s} {'samples':>8s} {'seconds':>9s} {'steps/s':>11s} "
+        f"best of {ARGS.rounds} rounds:\n{'implementation':50s} {'walks':>6s} {'samples':>8s} {'seconds':>9s} {'steps/s':>11s} "
         f"{'compile s':>9s} {'max |dw| vs pdrjax (uT)':>24s}"
     )
     rates = {}
