@@ -12,11 +12,20 @@ What is measured (one run, same machine):
   timed call then runs compiled code only. Reported as walks/s, all three schemes together.
 - **pdrjax without simulation and scoring**: ``pdrjax.study.montecarlo._run_batch`` (the vmapped
   pipeline monte_carlo calls per scheme) for the three schemes on C pre-simulated walks, after a
-  warm-up call: the like-for-like counterpart of the NumPy baseline.
-- **NumPy baseline** (`numpy_pipeline.run_numpy`, per-sample Python loops, float64): the same pipeline
-  for the three schemes on the first ``--numpy-walks`` of those pre-simulated walks (simulated by
-  pdrjax and converted to NumPy outside the timing). Its step counts and end points are compared with
-  pdrjax's on the same walks (pdrjax in ``--precision``; the baseline always in float64).
+  first call timed apart (monte_carlo's warm-up has compiled it): the like-for-like counterpart of the
+  NumPy baselines.
+- **NumPy vectorised over walks** (`numpy_batched.run_numpy_batch_schemes`, float64): the same pipeline
+  on the same C pre-simulated walks at once, arrays ``(C, T, 3)``, Python loops over time / LM
+  iterations / steps only; the three schemes share the calibration fit and the steps, as in
+  `_run_batch`. Its step counts and end points are compared with pdrjax's on all C walks.
+- **NumPy per walk** (`numpy_pipeline.run_numpy`, per-sample Python loops, float64): the same pipeline
+  for the three schemes on the first ``--numpy-walks`` of those pre-simulated walks. Its step counts and
+  end points are compared with pdrjax's (pdrjax in ``--precision``; the baselines always in float64) and
+  with the batched baseline's.
+- The three rows above are timed interleaved: ``--rounds`` rounds (default 3) of _run_batch, the batched
+  NumPy and the per-walk NumPy in turn, best of each; the load average is printed before each round
+  (simulation and the conversion to NumPy are not timed). Printed: pdrjax / batched NumPy in walks/s,
+  and the speed-ups over the per-walk NumPy.
 - **memory**: ``--memory`` runs monte_carlo once on ``--walks`` walks (compile included) and prints the
   peak resident set size (``ru_maxrss``); ``--memory-scan 20,40,80`` runs that for each size in a fresh
   subprocess and tabulates peak RSS against the number of walks (flat: memory is bounded by the chunk).
@@ -27,6 +36,7 @@ Run (from the repository root)::
     .venv/bin/python benchmarks/bench_montecarlo.py --walks 1000 --chunk 50 --precision float64
     .venv/bin/python benchmarks/bench_montecarlo.py --memory --walks 10000 --chunk 50
     .venv/bin/python benchmarks/bench_montecarlo.py --memory-scan 100,200,400 --chunk 50
+    .venv/bin/python benchmarks/bench_montecarlo.py --walks 8 --chunk 8 --numpy-walks 1   # a quick try
 
 The XLA:CPU thread pool is left as pdrjax sets it at import (``PJRT_NPROC=8`` on jaxlib 0.10.x/0.11.0,
 the guard against the batched-LAPACK deadlock, which the vmapped ellipsoid fit could hit here).
@@ -60,6 +70,12 @@ def parse_args():
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument(
         "--numpy-walks", type=int, default=2, help="walks the NumPy baseline is timed on (0: skip it)"
+    )
+    parser.add_argument(
+        "--rounds",
+        type=int,
+        default=3,
+        help="interleaved rounds of _run_batch / NumPy vectorised over walks / per-walk NumPy (best of each)",
     )
     parser.add_argument(
         "--memory", action="store_true", help="only run monte_carlo once on --walks walks and print peak RSS"
@@ -168,13 +184,27 @@ def memory_scan(sizes: list[int]) -> None:
         print(f"{size:8d} {float(rss[0].split()[2]):13.0f} {seconds:8.1f}")
 
 
+def load_average() -> str:
+    return "load average " + " / ".join(f"{v:.2f}" for v in os.getloadavg()) + " (1 / 5 / 15 min)"
+
+
 def throughput_mode() -> None:
+    from numpy_batched import batch_to_numpy, run_numpy_batch_schemes
+    from numpy_pipeline import recording_to_numpy, run_numpy
+
     scenario = Scenario()
     print_header(scenario)
-    walks, chunk = ARGS.walks, ARGS.chunk
+    walks, chunk, rounds = ARGS.walks, ARGS.chunk, ARGS.rounds
+    num_numpy = min(ARGS.numpy_walks, chunk)
+    print(
+        f"sizes: monte_carlo {walks} walks in chunks of {chunk}; _run_batch and NumPy vectorised over walks "
+        f"on the same {chunk} pre-simulated walks; per-walk NumPy on the first {num_numpy} of them; "
+        f"{scenario.num_samples} samples/walk; {rounds} interleaved rounds, best of each"
+    )
     rss_start = peak_rss_mib()
 
     # (a) pdrjax end to end.
+    print(f"monte_carlo: {load_average()}")
     warm = warmup_walks(walks, chunk)
     start = time.perf_counter()
     run_monte_carlo(warm, chunk, ARGS.seed)
@@ -187,64 +217,100 @@ def throughput_mode() -> None:
     ok = table.groupby("scheme")["fit_ok"].mean()
     closed_loop = table.groupby("scheme")["closed_loop_percent"].median()
 
-    # (b) pdrjax without simulation and scoring, on pre-simulated walks.
+    # (b) pdrjax without simulation and scoring, and the NumPy baselines, on the same pre-simulated walks
+    # (simulation and the conversion to NumPy are not timed).
     params = montecarlo._stack([PdrParams()])
     recordings, _ = montecarlo._simulate_batch(scenario, montecarlo.walk_keys(ARGS.seed, 0, chunk))
     recordings = jax.block_until_ready(recordings)
+    host = jax.device_get(recordings)
+    batch_np = batch_to_numpy(host)
+    walks_np = [recording_to_numpy(jax.tree.map(lambda x, w=w: x[w], host)) for w in range(num_numpy)]
+
+    def run_pdrjax():
+        # All three schemes in one call: they share each walk's calibration fit and steps (run_schemes).
+        return jax.device_get(
+            jax.block_until_ready(montecarlo._run_batch(recordings, params, SCHEMES, scenario.max_steps))
+        )
+
+    def run_batched():
+        # The three schemes share the fit and the steps here too (run_numpy_batch_schemes).
+        return run_numpy_batch_schemes(batch_np, SCHEMES, max_steps=scenario.max_steps)
+
+    def run_per_walk():
+        return [
+            {scheme: run_numpy(rec, scheme, max_steps=scenario.max_steps) for scheme in SCHEMES}
+            for rec in walks_np
+        ]
+
+    # monte_carlo's warm-up compiled _run_batch for these shapes already; this first call is timed apart.
     start = time.perf_counter()
-    jax.block_until_ready(montecarlo._run_batch(recordings, params, SCHEMES, scenario.max_steps))
+    run_pdrjax()
     batch_first_s = time.perf_counter() - start
-    # All three schemes in one call: they share each walk's calibration fit (pdrjax.pdr.run_schemes).
-    start = time.perf_counter()
-    outputs = jax.device_get(
-        jax.block_until_ready(montecarlo._run_batch(recordings, params, SCHEMES, scenario.max_steps))
-    )
-    batch_s = {"all": time.perf_counter() - start}
-    batch_rate = chunk / sum(batch_s.values())
+    timed = [("pdrjax", run_pdrjax), ("batched", run_batched)]
+    if num_numpy:
+        timed.append(("per-walk", run_per_walk))
+    best = {name: float("inf") for name, _ in timed}
+    outputs = {}
+    for r in range(rounds):
+        print(f"round {r + 1}/{rounds}: {load_average()}")
+        for name, fn in timed:
+            start = time.perf_counter()
+            outputs[name] = fn()
+            seconds = time.perf_counter() - start
+            best[name] = min(best[name], seconds)
+            print(f"  {name:>9s} {seconds:8.3f} s")
+    batch_rate = chunk / best["pdrjax"]
+    batched_rate = chunk / best["batched"]
+    numpy_rate = num_numpy / best["per-walk"] if num_numpy else float("nan")
+    jax_out, batched = outputs["pdrjax"], outputs["batched"]
 
-    # NumPy baseline on the first walks of the same batch.
-    numpy_rows, numpy_s = [], {s: 0.0 for s in SCHEMES}
-    num_numpy = min(ARGS.numpy_walks, chunk)
-    if num_numpy > 0:
-        from numpy_pipeline import recording_to_numpy, run_numpy
+    def pdrjax_end(scheme, w):
+        out = jax_out[scheme]
+        steps = int(np.sum(out.steps.mask[0, w]))
+        return steps, np.asarray(out.positions_m[0, w, steps - 1], np.float64)
 
-        host = jax.device_get(recordings)
-        for w in range(num_numpy):
-            rec = recording_to_numpy(jax.tree.map(lambda x, w=w: x[w], host))
-            for scheme in SCHEMES:
-                start = time.perf_counter()
-                ours = run_numpy(rec, scheme, max_steps=scenario.max_steps)
-                numpy_s[scheme] += time.perf_counter() - start
-                out = outputs[scheme]
-                steps = int(np.sum(out.steps.mask[0, w]))
-                end = np.asarray(out.positions_m[0, w, steps - 1], np.float64)
-                distance = float(np.sum(ours["lengths_m"]))
-                gap = float(np.linalg.norm(ours["positions_m"][-1] - end))
-                numpy_rows.append((w, scheme, ours["num_steps"], steps, gap, 100.0 * gap / distance))
-    numpy_rate = num_numpy / sum(numpy_s.values()) if num_numpy else float("nan")
+    # Agreement: batched NumPy vs pdrjax on all the walks, per-walk NumPy vs pdrjax and vs batched NumPy.
+    batched_rows = []
+    for scheme in SCHEMES:
+        b = batched[scheme]
+        for w in range(chunk):
+            steps, end = pdrjax_end(scheme, w)
+            n = int(b["num_steps"][w])
+            gap = float(np.linalg.norm(b["positions_m"][w, -1] - end))
+            batched_rows.append(
+                (scheme, n == steps, 100.0 * gap / max(float(np.sum(b["lengths_m"][w])), 1e-9))
+            )
+    numpy_rows = []
+    for w, per_walk in enumerate(outputs.get("per-walk", [])):
+        for scheme in SCHEMES:
+            ours = per_walk[scheme]
+            steps, end = pdrjax_end(scheme, w)
+            distance = float(np.sum(ours["lengths_m"]))
+            gap = float(np.linalg.norm(ours["positions_m"][-1] - end))
+            b = batched[scheme]
+            same = int(b["num_steps"][w]) == ours["num_steps"]
+            rel = abs(float(b["closed_loop_percent"][w]) - ours["closed_loop_percent"]) / abs(
+                ours["closed_loop_percent"]
+            )
+            numpy_rows.append((w, scheme, ours["num_steps"], steps, gap, 100.0 * gap / distance, same, rel))
 
     print()
     print(
-        f"{'implementation':58s} {'walks':>6s} {'seconds':>9s} {'walks/s':>10s} {'s/walk/scheme':>14s} "
+        f"{'implementation':62s} {'walks':>6s} {'seconds':>9s} {'walks/s':>10s} {'s/walk/scheme':>14s} "
         f"{'compile s':>9s}"
     )
     rows = [
         ("pdrjax monte_carlo end to end (sim + 3 schemes + metrics)", walks, steady_s, compile_s),
-        # monte_carlo's warm-up already compiled _run_batch for these shapes: no compile time of its own.
-        ("pdrjax _run_batch, 3 schemes (pre-simulated)", chunk, sum(batch_s.values()), None),
+        (f"pdrjax _run_batch, 3 schemes (pre-simulated, {ARGS.precision})", chunk, best["pdrjax"], None),
+        ("NumPy vectorised over walks, 3 schemes (pre-simulated, float64)", chunk, best["batched"], None),
     ]
     if num_numpy:
         rows.append(
-            (
-                "NumPy per-sample loops, 3 schemes (pre-simulated, float64)",
-                num_numpy,
-                sum(numpy_s.values()),
-                None,
-            )
+            ("NumPy per-sample loops, 3 schemes (pre-simulated, float64)", num_numpy, best["per-walk"], None)
         )
     for name, n, seconds, compile_time in rows:
         print(
-            f"{name:58s} {n:6d} {seconds:9.3f} {n / seconds:10.3f} {seconds / n / len(SCHEMES):14.4f} "
+            f"{name:62s} {n:6d} {seconds:9.3f} {n / seconds:10.3f} {seconds / n / len(SCHEMES):14.4f} "
             + (f"{compile_time:9.2f}" if compile_time is not None else f"{'-':>9s}")
         )
     print()
@@ -254,35 +320,51 @@ def throughput_mode() -> None:
         "(warm-up minus its walks at the steady rate)"
     )
     print(
-        "_run_batch warm-up call on the pre-simulated batch (3 schemes, compiled by then): "
-        f"{batch_first_s:.2f} s"
+        "_run_batch first call on the pre-simulated batch (3 schemes, compiled by monte_carlo's warm-up): "
+        f"{batch_first_s:.2f} s (best timed call {best['pdrjax']:.2f} s)"
     )
-    print(f"pdrjax s/walk, 3 schemes together: {batch_s['all'] / chunk:.4f}")
+    print(f"pdrjax s/walk, 3 schemes together: {best['pdrjax'] / chunk:.4f}")
+    print(f"NumPy vectorised over walks s/walk, 3 schemes together: {best['batched'] / chunk:.4f}")
     if num_numpy:
-        print(
-            "NumPy s/walk per scheme:   " + "   ".join(f"{s} {numpy_s[s] / num_numpy:.3f}" for s in SCHEMES)
-        )
+        print(f"NumPy per-walk s/walk, 3 schemes: {best['per-walk'] / num_numpy:.4f}")
     print(
         "end-to-end table: fit_ok "
         + ", ".join(f"{s} {ok[s]:.2f}" for s in SCHEMES)
         + "; median closed-loop % "
         + ", ".join(f"{s} {closed_loop[s]:.2f}" for s in SCHEMES)
     )
+    print(
+        f"pdrjax / NumPy vectorised over walks, walks/s (_run_batch vs batched NumPy, {chunk} walks): "
+        f"{batch_rate / batched_rate:,.2f}x"
+    )
     if num_numpy:
-        print(f"speed-up over NumPy, like for like (_run_batch vs NumPy): {batch_rate / numpy_rate:,.1f}x")
         print(
-            "speed-up over NumPy, pdrjax end to end (incl. simulation + metrics) "
+            f"speed-up over NumPy per walk, like for like (_run_batch vs NumPy): {batch_rate / numpy_rate:,.1f}x"
+        )
+        print(
+            "speed-up over NumPy per walk, pdrjax end to end (incl. simulation + metrics) "
             "vs NumPy (excl. simulation): "
             f"{e2e_rate / numpy_rate:,.1f}x"
         )
-        print()
-        print(f"NumPy baseline vs pdrjax ({ARGS.precision}) on the same walks:")
+        print(f"NumPy vectorised over walks / NumPy per walk, walks/s: {batched_rate / numpy_rate:,.1f}x")
+    equal = sum(same for _, same, _ in batched_rows)
+    worst = max(percent for _, _, percent in batched_rows)
+    print()
+    print(
+        f"NumPy vectorised over walks vs pdrjax ({ARGS.precision}), {chunk} walks x 3 schemes: equal step "
+        f"counts {equal}/{len(batched_rows)}, largest end-point gap {worst:.2e} % of the distance"
+    )
+    if num_numpy:
+        print(f"per-walk NumPy vs pdrjax ({ARGS.precision}) and vs NumPy vectorised over walks, same walks:")
         print(
             f"{'walk':>4s} {'scheme':>12s} {'steps np':>8s} {'steps jax':>9s} "
-            f"{'|d end| m':>10s} {'% of dist':>9s}"
+            f"{'|d end| m':>10s} {'% of dist':>9s} {'steps = batched':>15s} {'CL rel diff batched':>19s}"
         )
-        for w, scheme, steps_np, steps_jax, gap, percent in numpy_rows:
-            print(f"{w:4d} {scheme:>12s} {steps_np:8d} {steps_jax:9d} {gap:10.2e} {percent:9.2e}")
+        for w, scheme, steps_np, steps_jax, gap, percent, same, rel in numpy_rows:
+            print(
+                f"{w:4d} {scheme:>12s} {steps_np:8d} {steps_jax:9d} {gap:10.2e} {percent:9.2e} "
+                f"{same!s:>15s} {rel:19.1e}"
+            )
     print()
     print(f"peak RSS: {peak_rss_mib():.0f} MiB (after imports: {rss_start:.0f} MiB)")
 
