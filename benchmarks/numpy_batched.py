@@ -54,8 +54,6 @@ from numpy_pipeline import (
     ALPHA,
     BETA,
     BIAS_INITIAL_STD_UT,
-    BIAS_MEASUREMENT_STD_UT,
-    BIAS_PROCESS_STD_UT,
     CUTOFF_HZ,
     EXPONENT,
     LAM,
@@ -71,6 +69,7 @@ from numpy_pipeline import (
     _roll_pitch_heading,
     magnetic_heading,
     tilt_from_gravity,
+    ukf_constants,
     wrap_angle,
 )
 
@@ -272,13 +271,7 @@ def track_residual_bias(field: np.ndarray, mask: np.ndarray, reference_field: np
     """`numpy_pipeline.track_residual_bias` of every walk: ``ŵ`` ``(W, T, 3)``, a loop over time on
     ``(W, 3)`` / ``(W, 3, 3)`` states (batched Cholesky), updated where a walk is observed."""
     n = 3
-    kappa = 0.0
-    offsets = np.vstack([np.zeros(n), np.sqrt(n + kappa) * np.eye(n), -np.sqrt(n + kappa) * np.eye(n)])
-    weights = np.concatenate([[kappa / (n + kappa)], np.full(2 * n, 1.0 / (2 * (n + kappa)))])
-    process = BIAS_PROCESS_STD_UT**2 * np.eye(n)
-    sigma_m = BIAS_MEASUREMENT_STD_UT
-    measurement_var = (2.0 * reference_field * sigma_m) ** 2 + 6.0 * sigma_m**4
-    observation = reference_field**2
+    offsets, weights, process, measurement_var, observation = ukf_constants(reference_field)
     num_walks, num = field.shape[:2]
     w = np.zeros((num_walks, n))
     cov = np.broadcast_to(BIAS_INITIAL_STD_UT**2 * np.eye(n), (num_walks, n, n)).copy()

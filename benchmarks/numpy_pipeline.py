@@ -233,16 +233,23 @@ def fit_ellipsoid(mag: np.ndarray, mask: np.ndarray) -> dict:
 # ------------------------------------------------------------------------------------ residual-bias UKF
 
 
-def track_residual_bias(field: np.ndarray, mask: np.ndarray, reference_field: float) -> np.ndarray:
-    """Filtered residual bias ``ŵ_k`` ``(T, 3)``: per-sample UKF, Julier sigma points (κ = 0), redrawn."""
-    n = 3
-    kappa = 0.0
+def ukf_constants(reference_field):
+    """The residual-bias UKF's fixed parts: Julier sigma-point offsets ``(7, 3)`` and weights (κ = 0), the
+    process covariance, and R and the observation ``F²`` of the squared residual (``reference_field`` a
+    number or an array of them, one per walk)."""
+    n, kappa = 3, 0.0
     offsets = np.vstack([np.zeros(n), math.sqrt(n + kappa) * np.eye(n), -math.sqrt(n + kappa) * np.eye(n)])
     weights = np.concatenate([[kappa / (n + kappa)], np.full(2 * n, 1.0 / (2 * (n + kappa)))])
     process = BIAS_PROCESS_STD_UT**2 * np.eye(n)
     sigma_m = BIAS_MEASUREMENT_STD_UT
     measurement_var = (2.0 * reference_field * sigma_m) ** 2 + 6.0 * sigma_m**4
-    observation = reference_field**2
+    return offsets, weights, process, measurement_var, reference_field**2
+
+
+def track_residual_bias(field: np.ndarray, mask: np.ndarray, reference_field: float) -> np.ndarray:
+    """Filtered residual bias ``ŵ_k`` ``(T, 3)``: per-sample UKF, Julier sigma points (κ = 0), redrawn."""
+    n = 3
+    offsets, weights, process, measurement_var, observation = ukf_constants(reference_field)
     w = np.zeros(n)
     cov = BIAS_INITIAL_STD_UT**2 * np.eye(n)
     out = np.empty_like(field)
