@@ -170,6 +170,24 @@ def test_bad_data_and_preset_choices_fail_before_any_work(tmp_path):
     assert not [p for p in tmp_path.rglob("*") if p.is_file()]  # nothing written
 
 
+def test_a_task_with_named_points_labels_them_and_draws_them(tmp_path):
+    """study.points through the task: one row per point and scheme in the summary, named, and points.png.
+    Sim-only points keep the resume test's shapes (float64, tiny walks): nothing new to compile."""
+    config = compose(
+        [
+            "sim=tiny",
+            "study=tiny",
+            "study.precision=float64",
+            "+study.points={base:{},still:{sim.drift_std_uT:0.0}}",
+        ]
+    )
+    output = run_task(config, tmp_path, progress=False)
+    assert list(dict.fromkeys(output.summary["point_name"])) == ["base", "still"]
+    assert "| still | online |" in output.markdown
+    assert (tmp_path / "points.png").exists() and tmp_path / "points.png" in output.files
+    assert set(output.table.loc[output.table.point_name == "still", "sim.drift_std_uT"]) == {0.0}
+
+
 @pytest.mark.parametrize("launcher", ["local_parallel", "local_submitit", "slurm"])
 def test_the_launcher_presets_compose(launcher):
     register_schema()
