@@ -67,6 +67,7 @@ from numpy_pipeline import (
     WINDOW_S,
     _quat_multiply,
     _roll_pitch_heading,
+    _unpack_symmetric,
     magnetic_heading,
     tilt_from_gravity,
     ukf_constants,
@@ -81,10 +82,6 @@ __all__ = [
     "run_numpy_batch_schemes",
 ]
 
-# _SYMMETRIC[i, j]: the packed index of entry (i, j) of a symmetric 3 × 3 (numpy_pipeline's packing).
-_SYMMETRIC = np.empty((3, 3), np.int64)
-for _k, (_i, _j) in enumerate(zip(_PACKED_ROWS, _PACKED_COLS, strict=True)):
-    _SYMMETRIC[_i, _j] = _SYMMETRIC[_j, _i] = _k
 _EPS = np.finfo(np.float64).eps
 
 
@@ -96,11 +93,6 @@ def batch_to_numpy(recordings) -> dict:
     for name in ("calibration", "still", "walk", "valid"):
         out[name] = np.asarray(getattr(recordings, name), bool)
     return out
-
-
-def _unpack(p: np.ndarray) -> np.ndarray:
-    """``(..., 6)`` packed entries -> ``(..., 3, 3)`` symmetric matrices."""
-    return p[..., _SYMMETRIC]
 
 
 def _masked_mean(x: np.ndarray, mask: np.ndarray) -> np.ndarray:
@@ -140,7 +132,7 @@ def _algebraic_start(u: np.ndarray) -> np.ndarray:
     trace = np.trace(gram, axis1=1, axis2=2)
     theta = np.linalg.solve(gram + (_EPS * trace)[:, None, None] * np.eye(9), design.sum(axis=1)[..., None])
     theta = theta[..., 0]
-    quadric, linear = _unpack(theta[:, :6]), theta[:, 6:]
+    quadric, linear = _unpack_symmetric(theta[:, :6]), theta[:, 6:]
     centre = -np.linalg.solve(quadric + _EPS * np.eye(3), linear[..., None])[..., 0]
     level = 1.0 + np.sum(np.matmul(centre[:, None, :], quadric)[:, 0] * centre, axis=1)
     eigenvalues, eigenvectors = np.linalg.eigh(quadric / level[:, None, None])
@@ -159,7 +151,7 @@ def _algebraic_start(u: np.ndarray) -> np.ndarray:
 def _radial(params: np.ndarray, u: np.ndarray, used: np.ndarray):
     """`numpy_pipeline._radial` on ``(W, 9)``, ``(W, N, 3)``: residual ``(W, N)``, Jacobian ``(W, N, 9)``,
     both zero on the unused rows."""
-    shape = _unpack(params[:, 3:])
+    shape = _unpack_symmetric(params[:, 3:])
     d = u - params[:, None, :3]
     z = np.matmul(d, shape)
     norm = np.sqrt(np.sum(z * z, axis=-1))
@@ -248,7 +240,7 @@ def fit_ellipsoid_batch(samples: np.ndarray, used: np.ndarray) -> dict:
         thickness = np.sqrt(np.maximum(principal[:, 0], 0.0) / principal[:, 2])
     u = centred / scale[:, None, None]
     params, converged, steps = _levenberg_marquardt(_algebraic_start(u), u, used, valid)
-    eigenvalues, eigenvectors = np.linalg.eigh(_unpack(params[:, 3:]))
+    eigenvalues, eigenvectors = np.linalg.eigh(_unpack_symmetric(params[:, 3:]))
     unit_a = np.matmul(eigenvectors * np.abs(eigenvalues)[:, None, :], eigenvectors.transpose(0, 2, 1))
     unit_a = unit_a / scale[:, None, None]
     field = np.cbrt(np.linalg.det(unit_a)) ** -1

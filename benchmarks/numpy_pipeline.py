@@ -98,11 +98,15 @@ def _wrap(a: float) -> float:
     return r - 2.0 * math.pi if r >= math.pi else r
 
 
+# _SYMMETRIC[i, j]: the packed index of entry (i, j) of a symmetric 3 × 3.
+_SYMMETRIC = np.empty((3, 3), np.int64)
+for _k, (_i, _j) in enumerate(zip(_PACKED_ROWS, _PACKED_COLS, strict=True)):
+    _SYMMETRIC[_i, _j] = _SYMMETRIC[_j, _i] = _k
+
+
 def _unpack_symmetric(p: np.ndarray) -> np.ndarray:
-    m = np.empty((3, 3))
-    for k, (i, j) in enumerate(zip(_PACKED_ROWS, _PACKED_COLS, strict=True)):
-        m[i, j] = m[j, i] = p[k]
-    return m
+    """``(..., 6)`` packed entries -> ``(..., 3, 3)`` symmetric matrices."""
+    return p[..., _SYMMETRIC]
 
 
 def _pack_symmetric(m: np.ndarray) -> np.ndarray:

@@ -133,8 +133,7 @@ def _parse(path: Path, source: str) -> tuple[dict[str, list[list[float]]], str, 
             continue
         # The MAGN header documents an empty field after x ("Mag_X;;Mag_Y"); drop empty fields.
         columns = line.strip().split(";")
-        positions = [i + 1 for i, x in enumerate(columns) if i and x != ""]  # 1-based, the type is column 1
-        fields = [columns[i - 1] for i in positions]
+        fields = [x for x in columns[1:] if x != ""]
         needed = 6 if key in ("POSI", "MAGN") else 5  # MAGN: with its accuracy flag
         try:
             values = [float(x) for x in fields[:needed]]
@@ -148,6 +147,8 @@ def _parse(path: Path, source: str) -> tuple[dict[str, list[list[float]]], str, 
         expected = f"{needed} ';'-separated numbers after '{key};' ({_LAYOUTS[key]})"
         if values is None:
             bad = first_bad(fields[:needed])
+            # The field's 1-based column in the line (the type is column 1; empty fields count).
+            positions = [i + 1 for i, x in enumerate(columns) if i and x != ""]
             raise ValueError(
                 f"{source}, line {number}, column {positions[bad]}: {fields[bad]!r} is not a number; expected "
                 f"{expected}: {line.strip()[:80]!r}"

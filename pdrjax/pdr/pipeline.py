@@ -368,7 +368,7 @@ def run(
     """
     params = preset_params(recording) if params is None else params
     prepared = _prepare(recording, params, scheme, max_calibration_samples, fit)
-    return _run_prepared(recording, params, prepared, max_steps)
+    return _from_steps(params, prepared, _detect(recording, params, max_steps), recording.acc.dtype)
 
 
 def run_schemes(
@@ -415,10 +415,6 @@ def _detect(recording: Recording, params: PdrParams, max_steps: int) -> Steps:
             f"steps.min_interval_s={float(params.steps.min_interval_s)})"
         )
     return steps
-
-
-def _run_prepared(recording: Recording, params: PdrParams, prepared: _Prepared, max_steps: int) -> PdrResult:
-    return _from_steps(params, prepared, _detect(recording, params, max_steps), recording.acc.dtype)
 
 
 @eqx.filter_jit

@@ -18,7 +18,7 @@ from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
 from pdrjax.study.files import atomic_write
-from pdrjax.study.summary import PAPER_ORDER
+from pdrjax.study.summary import scheme_order
 
 __all__ = [
     "calibration_figure",
@@ -49,6 +49,11 @@ def save_figure(fig: Figure, path: str | Path) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     return atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=120, bbox_inches="tight"))
+
+
+def _legend_outside(ax: Axes, **options) -> None:
+    """The legend to the right of the axes, so that it covers no data."""
+    ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0, **options)
 
 
 def _figure_and_axes(ax: Axes | None, figsize: tuple[float, float]) -> tuple[Figure, Axes]:
@@ -155,14 +160,8 @@ def trajectories_figure(
     if title:
         ax.set_title(title)
     legend_title = "scheme (closed-loop error" + (", its percentile over the walks)" if percentiles else ")")
-    ax.legend(title=legend_title, fontsize=8, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0)
+    _legend_outside(ax, title=legend_title, fontsize=8)
     return fig
-
-
-def _scheme_order(schemes) -> list[str]:
-    """The paper's order (uncalibrated, initial, online) first, then any other scheme as found."""
-    present = list(dict.fromkeys(schemes))
-    return [s for s in PAPER_ORDER if s in present] + [s for s in present if s not in PAPER_ORDER]
 
 
 def error_distribution_figure(
@@ -175,7 +174,7 @@ def error_distribution_figure(
     """Distribution of ``metric`` per scheme over the walks (first parameter point), with the paper's
     values; schemes in the paper's order (uncalibrated, initial, online), then the others."""
     first = table[table["point"] == table["point"].min()]
-    schemes = _scheme_order(first["scheme"])
+    schemes = scheme_order(first["scheme"])
     data = [first.loc[first["scheme"] == s, metric].to_numpy(float) for s in schemes]
     fig, ax = _figure_and_axes(ax, (6, 4))
     ax.boxplot(data, showfliers=True)
@@ -198,7 +197,7 @@ def error_distribution_figure(
     ax.set_title(f"{len(set(first['walk']))} walks")
     ax.grid(alpha=0.3, which="both")
     if paper:
-        ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0)
+        _legend_outside(ax)
     return fig
 
 
@@ -216,7 +215,7 @@ def points_figure(
     if label not in summary:
         raise ValueError(f"points_figure: the summary has no column {label!r}")
     labels = list(dict.fromkeys(summary[label]))
-    schemes = _scheme_order(summary["scheme"])
+    schemes = scheme_order(summary["scheme"])
     fig, ax = _figure_and_axes(ax, (7.5, 0.45 * len(labels) + 1.5))
     offsets = np.linspace(-0.25, 0.25, len(schemes)) if len(schemes) > 1 else np.zeros(1)
     for offset, scheme in zip(offsets, schemes, strict=True):
@@ -231,7 +230,7 @@ def points_figure(
     ax.set_xscale("log")
     ax.set_xlabel(metric_label)
     ax.grid(alpha=0.3, which="both", axis="x")
-    ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0, fontsize=8)
+    _legend_outside(ax, fontsize=8)
     return fig
 
 

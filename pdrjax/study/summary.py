@@ -12,6 +12,7 @@ __all__ = [
     "bootstrap_ci",
     "frame_markdown",
     "ordering_fraction",
+    "scheme_order",
     "summarize",
     "table_markdown",
 ]
@@ -100,9 +101,16 @@ def summarize(table: pd.DataFrame, metric: str = "closed_loop_percent", seed: in
     summary = pd.DataFrame(rows)
     if set(PAPER_ORDER) <= set(table["scheme"]):
         summary = summary.merge(ordering_fraction(table, metric=metric).reset_index(), on="point")
-    order = {s: i for i, s in enumerate(PAPER_ORDER)}
-    summary["_order"] = summary["scheme"].map(lambda s: order.get(s, len(order)))
-    return summary.sort_values(["point", "_order", "scheme"]).drop(columns="_order").reset_index(drop=True)
+    rank = {s: i for i, s in enumerate(scheme_order(sorted(set(summary["scheme"]))))}
+    summary["_order"] = summary["scheme"].map(rank)
+    return summary.sort_values(["point", "_order"]).drop(columns="_order").reset_index(drop=True)
+
+
+def scheme_order(schemes: Sequence[str]) -> list[str]:
+    """The distinct ``schemes`` in the paper's order (uncalibrated, initial, online), then the others as
+    they come: how tables and figures list them."""
+    present = list(dict.fromkeys(schemes))
+    return [s for s in PAPER_ORDER if s in present] + [s for s in present if s not in PAPER_ORDER]
 
 
 def table_markdown(summary: pd.DataFrame, metric_label: str = "closed-loop error, %") -> str:
