@@ -10,10 +10,11 @@ The main entry points are importable from here: `run`, `run_schemes`, `run_smoot
 `simulate`, `Scenario`, `fit_ellipsoid`, `track_residual_bias`, `monte_carlo`, `compose`, `run_task`.
 """
 
-from pdrjax._platform import avoid_lapack_pool_deadlock
+from pdrjax._platform import avoid_lapack_pool_deadlock, avoid_ynn_miscompile
 
-# Before any computation starts the JAX backend (see the function's docstring).
+# Before any computation starts the JAX backend (see the functions' docstrings).
 avoid_lapack_pool_deadlock()
+avoid_ynn_miscompile()
 
 from pdrjax import geometry as geometry  # noqa: E402
 from pdrjax import magnetics as magnetics  # noqa: E402

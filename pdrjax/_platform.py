@@ -48,6 +48,39 @@ def release_freed_memory() -> bool:
     return True
 
 
+def _jaxlib_version() -> tuple[int, ...] | None:
+    try:
+        return tuple(int(part) for part in re.findall(r"\d+", importlib.metadata.version("jaxlib"))[:3])
+    except importlib.metadata.PackageNotFoundError:
+        return None
+
+
+YNN_FUSION_FLAG = "--xla_cpu_experimental_ynn_fusion_type"
+
+
+def avoid_ynn_miscompile() -> str | None:
+    """Turn off XLA:CPU's YNNPACK fusions on jaxlib 0.10.x: they compute some float32 reductions wrong.
+
+    Found on jaxlib 0.10.2 in the simulator's dipole field (`pdrjax.sim.environment.dipole_field` as a
+    sum over ``(N, J, 3)`` arrays, jitted, float32): from about 4000 positions on, errors of 200 % of the
+    field (4.6 µT on a 1.6 µT disturbance), where the same code eager, in float64, or with
+    ``XLA_FLAGS=--xla_cpu_experimental_ynn_fusion_type=`` agrees with a float64 NumPy reference to 1e-6
+    (`tests/test_platform.py` keeps a copy of that expression as a sentinel). Every jitted float32
+    computation is exposed, so the fusions are turned off for the whole process; an explicit setting of
+    the flag in ``XLA_FLAGS`` is left alone. Like `avoid_lapack_pool_deadlock`, it only takes effect if
+    the JAX backend has not started yet.
+
+    Returns:
+        What was set, or None.
+    """
+    flags = os.environ.get("XLA_FLAGS", "")
+    version = _jaxlib_version()
+    if YNN_FUSION_FLAG in flags or version is None or not (0, 10, 0) <= version < (0, 11, 0):
+        return None
+    os.environ["XLA_FLAGS"] = f"{flags} {YNN_FUSION_FLAG}=".strip()
+    return f"{YNN_FUSION_FLAG}="
+
+
 def avoid_lapack_pool_deadlock() -> str | None:
     """Enlarge XLA:CPU's thread pool on jaxlib 0.10.x/0.11.0, where batched LAPACK calls can deadlock.
 
@@ -65,11 +98,8 @@ def avoid_lapack_pool_deadlock() -> str | None:
     """
     if "PJRT_NPROC" in os.environ or "NPROC" in os.environ:
         return None
-    try:
-        version = tuple(int(part) for part in re.findall(r"\d+", importlib.metadata.version("jaxlib"))[:3])
-    except importlib.metadata.PackageNotFoundError:
-        return None
-    if not (0, 10, 0) <= version < (0, 11, 1):
+    version = _jaxlib_version()
+    if version is None or not (0, 10, 0) <= version < (0, 11, 1):
         return None
     os.environ["PJRT_NPROC"] = str(max(8, os.cpu_count() or 1))
     return f"PJRT_NPROC={os.environ['PJRT_NPROC']}"

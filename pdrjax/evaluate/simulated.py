@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Bool, Float
@@ -71,6 +72,14 @@ def heading_rmse(
     return jnp.sqrt(jnp.sum(error**2 * weights) / jnp.maximum(jnp.sum(weights), 1.0))
 
 
+@jax.jit
+def _trajectory_scores(positions, true_positions, heading, true_heading, mask):
+    # One compiled call per walk (the shapes are fixed by max_steps) instead of a dozen eager ones: a
+    # Monte Carlo scores every walk × scheme × point on the host.
+    ate = absolute_trajectory_error(positions, true_positions, mask)
+    return ate, heading_rmse(heading, true_heading, mask)
+
+
 @dataclass(frozen=True)
 class Metrics:
     """All scores of one PDR run against the truth (`score_walk`). Distances in m, angles in rad."""
@@ -113,13 +122,18 @@ def score_walk(result, recording, truth, *, tolerance_s: float = 0.25) -> Metric
     length_error = lengths[det_idx] - true_lengths[true_idx]
     distance = float(lengths.sum())
     true_distance = float(true_lengths.sum())
+    ate, heading_error = _trajectory_scores(
+        positions,
+        true_position[index],
+        np.asarray(result.heading_rad),
+        np.asarray(truth.heading_rad)[index],
+        mask,
+    )
     return Metrics(
         closed_loop_percent=float(result.closed_loop_percent),
         final_error_m=final,
-        ate_m=float(absolute_trajectory_error(positions, true_position[index], mask)),
-        heading_rmse_rad=float(
-            heading_rmse(np.asarray(result.heading_rad), np.asarray(truth.heading_rad)[index], mask)
-        ),
+        ate_m=float(ate),
+        heading_rmse_rad=float(heading_error),
         distance_error_percent=100.0 * (distance - true_distance) / max(true_distance, 1e-9),
         step_length_mae_m=float(np.mean(np.abs(length_error))) if length_error.size else float("nan"),
         step_length_bias_m=float(np.mean(length_error)) if length_error.size else float("nan"),

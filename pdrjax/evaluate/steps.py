@@ -1,7 +1,8 @@
 """Step events scored against true ones: one-to-one matching within a tolerance, precision, recall, F1.
 
-Event matching is discrete and runs in NumPy (plain Python over sorted lists: far faster than NumPy calls
-per detection for the few hundred events of a walk).
+Event matching is discrete and runs in NumPy: vectorised where every detection's nearest true event is
+its own (the usual case for steps, which are further apart than twice the tolerance), and otherwise in
+plain Python over sorted lists (far faster than NumPy calls per detection for a few hundred events).
 """
 
 from __future__ import annotations
@@ -24,8 +25,12 @@ def match_events(
     """
     detected = np.asarray(detected_s, float).ravel()
     truth = np.asarray(truth_s, float).ravel()
-    # A scan with a moving lower bound over the sorted true times.
     truth_order = np.argsort(truth, kind="stable")
+    fast = _nearest_if_unshared(detected, truth[truth_order], tolerance_s)
+    if fast is not None:
+        detected_index, sorted_index = fast
+        return detected_index, truth_order[sorted_index]
+    # A scan with a moving lower bound over the sorted true times.
     times = truth[truth_order].tolist()
     used = [False] * len(times)
     lowest = 0
@@ -48,6 +53,36 @@ def match_events(
         return np.zeros(0, int), np.zeros(0, int)
     detected_index, truth_index = np.array(pairs).T
     return detected_index, truth_index
+
+
+def _nearest_if_unshared(
+    detected: np.ndarray, times: np.ndarray, tolerance_s: float
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """`match_events`' pairs ``(detected index, index into the sorted times)`` when no two detections
+    have the same nearest true event within the tolerance, else None (the greedy rule then decides).
+
+    Without such a conflict the rule's choice for each detection is its nearest true event (on a tie
+    the earlier one, which the rule's scan meets first): no earlier detection can have used it.
+    """
+    if not (np.isfinite(detected).all() and np.isfinite(times).all()):
+        return None
+    order = np.argsort(detected, kind="stable")
+    if times.size == 0 or detected.size == 0:
+        return np.zeros(0, int), np.zeros(0, int)
+    d = detected[order]
+    right = np.clip(np.searchsorted(times, d, side="left"), 0, times.size - 1)
+    left = np.clip(right - 1, 0, times.size - 1)
+    # The first of equal times is the one the rule's scan meets first.
+    left = np.searchsorted(times, times[left], side="left")
+    right = np.searchsorted(times, times[right], side="left")
+    gap_left, gap_right = np.abs(times[left] - d), np.abs(times[right] - d)
+    nearest = np.where(gap_left <= gap_right, left, right)
+    # The rule's window: d − t ≤ tolerance and t − d ≤ tolerance, as two comparisons (not |t − d|).
+    within = (d - times[nearest] <= tolerance_s) & (times[nearest] - d <= tolerance_s)
+    chosen = nearest[within]
+    if np.unique(chosen).size != chosen.size:
+        return None
+    return order[within], chosen
 
 
 @dataclass(frozen=True)

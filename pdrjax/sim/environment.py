@@ -59,13 +59,21 @@ def dipole_field(
         source_m: source positions ``(J, 3)`` m.
         moment_Am2: dipole moments ``(J, 3)`` A·m².
     """
-    r = jnp.asarray(position_m)[:, None, :] - source_m[None, :, :]  # (N, J, 3)
-    distance = jnp.linalg.norm(r, axis=-1, keepdims=True)
-    unit = r / distance
-    moment = moment_Am2[None, :, :]
-    along = jnp.sum(moment * unit, axis=-1, keepdims=True)
-    field = _MU0_OVER_4PI_UT * (3.0 * along * unit - moment) / distance**3
-    return jnp.sum(field, axis=1)
+    # On components, one source at a time (J is small and static): XLA fuses the whole sum into one
+    # elementwise pass, where (N, J, 3) arrays reduced over their two short axes cost several passes each
+    # (measured 8x slower on a 2-core CPU).
+    position = jnp.asarray(position_m)
+    here = [position[:, i] for i in range(3)]
+    total = [jnp.zeros_like(here[0]) for _ in range(3)]
+    for j in range(source_m.shape[0]):
+        r = [here[i] - source_m[j, i] for i in range(3)]
+        distance = jnp.sqrt(r[0] * r[0] + r[1] * r[1] + r[2] * r[2])
+        unit = [r[i] / distance for i in range(3)]
+        moment = [moment_Am2[j, i] for i in range(3)]
+        along = moment[0] * unit[0] + moment[1] * unit[1] + moment[2] * unit[2]
+        for i in range(3):
+            total[i] = total[i] + _MU0_OVER_4PI_UT * (3.0 * along * unit[i] - moment[i]) / distance**3
+    return jnp.stack(total, axis=-1)
 
 
 def gauss_markov(

@@ -104,6 +104,35 @@ def _reference_matching(detected, truth, tolerance_s):
     return pairs
 
 
+def test_vectorised_matching_equals_the_rule_on_step_like_events_and_ties():
+    from pdrjax.evaluate import steps as steps_module
+
+    rng = np.random.default_rng(1)
+    fast_cases = 0
+    for _ in range(200):
+        # Steps 0.5 s apart, detections jittered, some missed, some extra: mostly without conflicts.
+        truth = np.arange(rng.integers(0, 60)) * 0.5 + rng.uniform(0, 0.2)
+        kept = truth[rng.uniform(size=truth.size) > 0.1]
+        detected = np.concatenate([kept + rng.normal(0, 0.08, kept.size), rng.uniform(0, 30, 2)])
+        sorted_truth = np.sort(truth, kind="stable")
+        fast_cases += steps_module._nearest_if_unshared(detected, sorted_truth, 0.25) is not None
+        det, tru = match_events(detected, truth, tolerance_s=0.25)
+        assert list(zip(det.tolist(), tru.tolist(), strict=True)) == [
+            (int(i), int(j)) for i, j in _reference_matching(detected, truth, 0.25)
+        ]
+    assert 50 < fast_cases < 200  # both the vectorised path and the rule (where it declined) ran
+    # Ties: a detection halfway between two events takes the earlier; equal event times the first.
+    for detected, truth in (
+        (np.array([1.5]), np.array([1.25, 1.75])),
+        (np.array([1.0, 1.0]), np.array([1.0, 1.0, 2.0])),
+        (np.array([2.0, 1.0]), np.array([1.0, 1.0, 2.0])),
+    ):
+        det, tru = match_events(detected, truth, tolerance_s=0.25)
+        assert list(zip(det.tolist(), tru.tolist(), strict=True)) == [
+            (int(i), int(j)) for i, j in _reference_matching(detected, truth, 0.25)
+        ]
+
+
 def test_fast_matching_equals_the_rule_on_random_events():
     rng = np.random.default_rng(0)
     for _ in range(200):

@@ -1,0 +1,54 @@
+"""The platform work-arounds (`pdrjax._platform`): what they set, and a sentinel for the miscompile one of
+them avoids."""
+
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from pdrjax import _platform
+
+
+def _broadcast_dipoles(position, source, moment):
+    # The dipole sum as it was written before jaxlib 0.10.2's YNNPACK fusions were found to miscompile
+    # it in float32: (N, J, 3) arrays reduced over their two short axes.
+    r = position[:, None, :] - source[None, :, :]
+    distance = jnp.linalg.norm(r, axis=-1, keepdims=True)
+    unit = r / distance
+    along = jnp.sum(moment[None] * unit, axis=-1, keepdims=True)
+    return 0.1 * jnp.sum((3.0 * along * unit - moment[None]) / distance**3, axis=1)
+
+
+def test_jitted_float32_reductions_agree_with_a_float64_reference():
+    source = np.array([[5.0, 10.0, 0.5], [-3.0, 30.0, 0.5], [4.0, 20.0, 0.5], [-4.0, 5.0, 0.5]])
+    moment = np.array([[0.0, 400.0, 0.0], [0.0, -300.0, 200.0], [300.0, 0.0, 0.0], [-200.0, 200.0, 0.0]])
+    position = np.stack([np.zeros(4000), np.linspace(0.0, 40.0, 4000), np.zeros(4000)], axis=-1)
+    r = position[:, None, :] - source[None]
+    distance = np.linalg.norm(r, axis=-1, keepdims=True)
+    unit = r / distance
+    along = np.sum(moment[None] * unit, axis=-1, keepdims=True)
+    reference = 0.1 * np.sum((3.0 * along * unit - moment[None]) / distance**3, axis=1)
+    as32 = [jnp.asarray(a, jnp.float32) for a in (position, source, moment)]
+    jitted = np.asarray(jax.jit(_broadcast_dipoles)(*as32))
+    # float32 round-off is ~1e-6 of the largest field; the miscompile was 3.3 times the largest field.
+    assert np.abs(jitted - reference).max() < 1e-5 * np.abs(reference).max()
+
+
+@pytest.mark.parametrize("version", [(0, 10, 2), (0, 11, 0)])
+def test_the_ynn_fusions_are_turned_off_on_jaxlib_0_10_only_and_an_explicit_flag_wins(monkeypatch, version):
+    monkeypatch.setattr(_platform, "_jaxlib_version", lambda: version)
+    monkeypatch.setenv("XLA_FLAGS", "--xla_cpu_use_fusion_emitters=false")
+    set_flag = _platform.avoid_ynn_miscompile()
+    if version < (0, 11, 0):
+        assert set_flag == "--xla_cpu_experimental_ynn_fusion_type="
+        assert os.environ["XLA_FLAGS"] == (
+            "--xla_cpu_use_fusion_emitters=false --xla_cpu_experimental_ynn_fusion_type="
+        )
+    else:
+        assert set_flag is None
+        assert os.environ["XLA_FLAGS"] == "--xla_cpu_use_fusion_emitters=false"
+    monkeypatch.setenv("XLA_FLAGS", "--xla_cpu_experimental_ynn_fusion_type=reduce")
+    assert _platform.avoid_ynn_miscompile() is None
+    assert os.environ["XLA_FLAGS"] == "--xla_cpu_experimental_ynn_fusion_type=reduce"
