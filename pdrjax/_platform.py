@@ -8,6 +8,7 @@ import functools
 import importlib.metadata
 import os
 import re
+import warnings
 
 import jax
 
@@ -77,8 +78,28 @@ def avoid_ynn_miscompile() -> str | None:
     version = _jaxlib_version()
     if YNN_FUSION_FLAG in flags or version is None or not (0, 10, 0) <= version < (0, 11, 0):
         return None
+    if _backend_started():
+        # Too late to change: say so instead of computing wrong in silence.
+        warnings.warn(
+            f"pdrjax: JAX started before pdrjax was imported, so XLA:CPU's YNNPACK fusions stay on; on "
+            f"jaxlib {'.'.join(map(str, version))} they compute some jitted float32 reductions wrong. "
+            f"Import pdrjax before the first JAX computation, or set XLA_FLAGS={YNN_FUSION_FLAG}= "
+            "(or compute in float64)",
+            RuntimeWarning,
+            stacklevel=3,
+        )
+        return None
     os.environ["XLA_FLAGS"] = f"{flags} {YNN_FUSION_FLAG}=".strip()
     return f"{YNN_FUSION_FLAG}="
+
+
+def _backend_started() -> bool:
+    try:
+        from jax._src import xla_bridge
+    except ImportError:  # a JAX without this private module: assume it has not started
+        return False
+    started = getattr(xla_bridge, "backends_are_initialized", None)
+    return bool(started()) if callable(started) else False
 
 
 def avoid_lapack_pool_deadlock() -> str | None:

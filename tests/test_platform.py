@@ -39,6 +39,7 @@ def test_jitted_float32_reductions_agree_with_a_float64_reference():
 @pytest.mark.parametrize("version", [(0, 10, 2), (0, 11, 0)])
 def test_the_ynn_fusions_are_turned_off_on_jaxlib_0_10_only_and_an_explicit_flag_wins(monkeypatch, version):
     monkeypatch.setattr(_platform, "_jaxlib_version", lambda: version)
+    monkeypatch.setattr(_platform, "_backend_started", lambda: False)
     monkeypatch.setenv("XLA_FLAGS", "--xla_cpu_use_fusion_emitters=false")
     set_flag = _platform.avoid_ynn_miscompile()
     if version < (0, 11, 0):
@@ -52,3 +53,13 @@ def test_the_ynn_fusions_are_turned_off_on_jaxlib_0_10_only_and_an_explicit_flag
     monkeypatch.setenv("XLA_FLAGS", "--xla_cpu_experimental_ynn_fusion_type=reduce")
     assert _platform.avoid_ynn_miscompile() is None
     assert os.environ["XLA_FLAGS"] == "--xla_cpu_experimental_ynn_fusion_type=reduce"
+
+
+def test_a_backend_started_before_pdrjax_is_warned_about_not_silently_left(monkeypatch):
+    monkeypatch.setattr(_platform, "_jaxlib_version", lambda: (0, 10, 2))
+    monkeypatch.setenv("XLA_FLAGS", "")
+    jnp.zeros(1).block_until_ready()  # the backend has started
+    assert _platform._backend_started()
+    with pytest.warns(RuntimeWarning, match="YNNPACK fusions stay on"):
+        assert _platform.avoid_ynn_miscompile() is None
+    assert os.environ["XLA_FLAGS"] == ""
