@@ -185,3 +185,24 @@ def test_cadence_varies_between_walks():
     counts = np.asarray(truth.step_mask.sum(axis=1))
     first_steps = np.asarray(truth.step_index[:, 5] - truth.step_index[:, 4])
     assert first_steps[0] != first_steps[1] or counts[0] != counts[1]
+
+
+@pytest.mark.parametrize("dtype", [jnp.float32, jnp.float64])
+def test_the_dipole_field_matches_the_formula_in_float64_along_a_whole_walk(dtype):
+    from pdrjax.sim.environment import dipole_field
+
+    # A walk's worth of positions past the default sources (jitted float32 over (N, J, 3) arrays was
+    # miscompiled on jaxlib 0.10.2 from ~4000 positions on; see pdrjax._platform.avoid_ynn_miscompile).
+    scenario = Scenario()
+    source = np.asarray(scenario.source_m, float)
+    moment = np.asarray(scenario.moment_Am2, float)
+    t = np.linspace(0.0, 1.0, 20_000)
+    position = np.stack([30.0 * np.cos(2 * np.pi * t), 60.0 * np.sin(2 * np.pi * t), 0.0 * t], axis=-1)
+    field = jax.jit(dipole_field)(*(jnp.asarray(a, dtype) for a in (position, source, moment)))
+    r = position[:, None, :] - source[None]
+    distance = np.linalg.norm(r, axis=-1, keepdims=True)
+    unit = r / distance
+    along = np.sum(moment[None] * unit, axis=-1, keepdims=True)
+    expected = 0.1 * np.sum((3.0 * along * unit - moment[None]) / distance**3, axis=1)  # μ0/4π, µT·m³/(A·m²)
+    tolerance = (1e-5 if dtype == jnp.float32 else 1e-12) * np.abs(expected).max()
+    np.testing.assert_allclose(np.asarray(field, float), expected, rtol=0, atol=tolerance)
