@@ -26,16 +26,18 @@ def match_events(
     detected = np.asarray(detected_s, float).ravel()
     truth = np.asarray(truth_s, float).ravel()
     truth_order = np.argsort(truth, kind="stable")
-    fast = _nearest_if_unshared(detected, truth[truth_order], tolerance_s)
+    detection_order = np.argsort(detected, kind="stable")
+    sorted_truth = truth[truth_order]
+    fast = _nearest_if_unshared(detected, detection_order, sorted_truth, tolerance_s)
     if fast is not None:
         detected_index, sorted_index = fast
         return detected_index, truth_order[sorted_index]
     # A scan with a moving lower bound over the sorted true times.
-    times = truth[truth_order].tolist()
+    times = sorted_truth.tolist()
     used = [False] * len(times)
     lowest = 0
     pairs = []
-    for i in np.argsort(detected, kind="stable").tolist():
+    for i in detection_order.tolist():
         d = float(detected[i])
         while lowest < len(times) and d - times[lowest] > tolerance_s:
             lowest += 1  # too early for this detection, hence for every later one
@@ -56,17 +58,17 @@ def match_events(
 
 
 def _nearest_if_unshared(
-    detected: np.ndarray, times: np.ndarray, tolerance_s: float
+    detected: np.ndarray, order: np.ndarray, times: np.ndarray, tolerance_s: float
 ) -> tuple[np.ndarray, np.ndarray] | None:
     """`match_events`' pairs ``(detected index, index into the sorted times)`` when no two detections
-    have the same nearest true event within the tolerance, else None (the greedy rule then decides).
+    have the same nearest true event within the tolerance, else None (the greedy rule then decides);
+    ``order`` sorts ``detected``, ``times`` are sorted.
 
     Without such a conflict the rule's choice for each detection is its nearest true event (on a tie
     the earlier one, which the rule's scan meets first): no earlier detection can have used it.
     """
     if not (np.isfinite(detected).all() and np.isfinite(times).all()):
         return None
-    order = np.argsort(detected, kind="stable")
     if times.size == 0 or detected.size == 0:
         return np.zeros(0, int), np.zeros(0, int)
     d = detected[order]

@@ -206,7 +206,7 @@ def points_figure(
     label: str = "point_name",
     *,
     paper: Mapping[str, float] | None = None,
-    metric_label: str = "closed-loop error (%)",
+    metric_label: str = _METRIC_LABELS["closed_loop_percent"],
     ax: Axes | None = None,
 ) -> Figure:
     """Median and 95 % bootstrap CI of the median of each scheme, one row per named point (an ablation,
@@ -238,7 +238,7 @@ def sweep_figure(
     summary: pd.DataFrame,
     parameter: str,
     *,
-    metric_label: str = "closed-loop error (%)",
+    metric_label: str = _METRIC_LABELS["closed_loop_percent"],
     ax: Axes | None = None,
 ) -> Figure:
     """Median (line) and 95 % bootstrap CI of the median (band) of each scheme against a swept parameter."""

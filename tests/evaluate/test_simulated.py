@@ -115,7 +115,8 @@ def test_vectorised_matching_equals_the_rule_on_step_like_events_and_ties():
         kept = truth[rng.uniform(size=truth.size) > 0.1]
         detected = np.concatenate([kept + rng.normal(0, 0.08, kept.size), rng.uniform(0, 30, 2)])
         sorted_truth = np.sort(truth, kind="stable")
-        fast_cases += steps_module._nearest_if_unshared(detected, sorted_truth, 0.25) is not None
+        order = np.argsort(detected, kind="stable")
+        fast_cases += steps_module._nearest_if_unshared(detected, order, sorted_truth, 0.25) is not None
         det, tru = match_events(detected, truth, tolerance_s=0.25)
         assert list(zip(det.tolist(), tru.tolist(), strict=True)) == [
             (int(i), int(j)) for i, j in _reference_matching(detected, truth, 0.25)

@@ -58,6 +58,12 @@ def _insert_garbage(lines: list[bytes], at: tuple[int, int]) -> tuple[list[bytes
     return out, (at[0] + 1, at[1] + 2)
 
 
+def _ipin_refuses(tmp_path: Path, lines: list[bytes], match: str, **options) -> None:
+    """``lines`` written as an IPIN log are refused with an error matching ``match``."""
+    with pytest.raises(ValueError, match=match):
+        load_ipin(_write(tmp_path / "log.txt", lines), **options)
+
+
 def _field(line: bytes, sep: bytes, index: int, value: bytes) -> bytes:
     fields = line.split(sep)
     fields[index] = value
@@ -158,45 +164,43 @@ def test_ipin_malformed_files(tmp_path, ipin_lines):
         load_ipin(cut)
 
     tabs = [line if line.startswith(b"%") else line.replace(b";", b"\t") for line in ipin_lines]
-    with pytest.raises(
-        ValueError,
-        match=rf"^load_ipin: log\.txt, line {header + 1}: expected 5 ';'-separated numbers after 'AHRS;' "
+    _ipin_refuses(
+        tmp_path,
+        tabs,
+        rf"^load_ipin: log\.txt, line {header + 1}: expected 5 ';'-separated numbers after 'AHRS;' "
         r"\(AppTs;SensorTs;pitch;roll;yaw\), got 0: .*wrong delimiter",
-    ):
-        load_ipin(_write(tmp_path / "log.txt", tabs))
+    )
 
     garbled = list(ipin_lines)
     garbled[acce[1000]] = _field(garbled[acce[1000]], b";", 3, b"nan456.0")
-    with pytest.raises(
-        ValueError,
-        match=rf"^load_ipin: log\.txt, line {acce[1000] + 1}, column 4: 'nan456\.0' is not a number; expected 5 "
+    _ipin_refuses(
+        tmp_path,
+        garbled,
+        rf"^load_ipin: log\.txt, line {acce[1000] + 1}, column 4: 'nan456\.0' is not a number; expected 5 "
         r"';'-separated numbers after 'ACCE;'",
-    ):
-        load_ipin(_write(tmp_path / "log.txt", garbled))
+    )
 
     # A line cut short anywhere but at the end is an error, not a silent loss.
     middle = list(ipin_lines)
     middle[acce[1000]] = middle[acce[1000]][:25]
-    with pytest.raises(
-        ValueError,
-        match=rf"^load_ipin: log\.txt, line {acce[1000] + 1}: expected 5 .*got 3: .ACCE;20\.0127;5070\.9591;-6.",
-    ):
-        load_ipin(_write(tmp_path / "log.txt", middle))
+    _ipin_refuses(
+        tmp_path,
+        middle,
+        rf"^load_ipin: log\.txt, line {acce[1000] + 1}: expected 5 .*got 3: .ACCE;20\.0127;5070\.9591;-6.",
+    )
 
     nan = list(ipin_lines)
     for i in acce[3000:3050]:  # 1 s of NaN accelerometer readings
         nan[i] = b";".join([*nan[i].split(b";")[:3], b"NaN", b"NaN", b"NaN", b"3"])
-    with pytest.raises(
-        ValueError,
-        match=r"^load_ipin: log\.txt: the acc stream has non-finite readings for 1\.0\d\d s from \d+\.\d+ s, "
+    _ipin_refuses(
+        tmp_path,
+        nan,
+        r"^load_ipin: log\.txt: the acc stream has non-finite readings for 1\.0\d\d s from \d+\.\d+ s, "
         r"longer than max_gap_s=0\.25",
-    ):
-        load_ipin(_write(tmp_path / "log.txt", nan))
+    )
 
-    with pytest.raises(ValueError, match=r"^load_ipin: log\.txt: the file is empty$"):
-        load_ipin(_write(tmp_path / "log.txt", []))
-    with pytest.raises(ValueError, match=r"^load_ipin: log\.txt: no ACCE, GYRO, MAGN lines"):
-        load_ipin(_write(tmp_path / "log.txt", ipin_lines[:header]))
+    _ipin_refuses(tmp_path, [], r"^load_ipin: log\.txt: the file is empty$")
+    _ipin_refuses(tmp_path, ipin_lines[:header], r"^load_ipin: log\.txt: no ACCE, GYRO, MAGN lines")
     short = ipin_lines[: header + 600]  # 3 s of the four streams at 50 Hz
     with pytest.raises(
         ValueError,
