@@ -124,3 +124,32 @@ def avoid_lapack_pool_deadlock() -> str | None:
         return None
     os.environ["PJRT_NPROC"] = str(max(8, os.cpu_count() or 1))
     return f"PJRT_NPROC={os.environ['PJRT_NPROC']}"
+
+
+def carried_scan(step, init, xs, *, unroll: int = 1):
+    """``jax.lax.scan(step, init, xs)`` with each step's input handed over in the loop carry.
+
+    Same result as ``lax.scan`` (same step order, same values, gradients and ``vmap`` included). The
+    difference is for XLA:CPU (jaxlib 0.10): a scanned input's per-step ``dynamic-slice`` is fused into
+    every kernel of the loop body that reads it, and those kernels then reload the slice index for every
+    element and are not vectorised. Here the scanned sequence is the *following* input, which the body only
+    forwards to the carry, so the kernels that compute read plain buffers: the vmapped residual-bias filter
+    ran 2.4x faster (2000 walks x 5000 samples, float32, `benchmarks/bench_ukf.py`).
+
+    ``xs`` must be a non-empty pytree of arrays with a common leading axis (``lax.scan``'s ``length`` and
+    ``reverse`` are not offered).
+    """
+    leaves = jax.tree.leaves(xs)
+    if not leaves or leaves[0].shape[0] == 0:
+        return jax.lax.scan(step, init, xs, unroll=unroll)
+    first = jax.tree.map(lambda x: x[0], xs)
+    # Step k receives input k + 1; the last step receives input 0, which it never uses.
+    following = jax.tree.map(lambda x: jax.numpy.concatenate([x[1:], x[:1]]), xs)
+
+    def handover(carry, next_input):
+        state, current = carry
+        state, output = step(state, current)
+        return (state, next_input), output
+
+    (final, _), outputs = jax.lax.scan(handover, (init, first), following, unroll=unroll)
+    return final, outputs

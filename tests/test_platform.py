@@ -63,3 +63,32 @@ def test_a_backend_started_before_pdrjax_is_warned_about_not_silently_left(monke
     with pytest.warns(RuntimeWarning, match="YNNPACK fusions stay on"):
         assert _platform.avoid_ynn_miscompile() is None
     assert os.environ["XLA_FLAGS"] == ""
+
+
+def test_carried_scan_equals_lax_scan_with_gradients_and_vmap():
+    """The carried scan hands each input over in the carry; the recursion and its outputs are unchanged."""
+    xs = {"u": jnp.linspace(-1.0, 1.0, 7), "v": jnp.arange(14.0).reshape(7, 2)}
+
+    def step(state, x):
+        state = 0.9 * state + x["u"] * jnp.sin(x["v"])
+        return state, (state.sum(), x["u"])
+
+    def total(scale, scan):
+        final, (sums, inputs) = scan(step, scale * jnp.ones(2), xs)
+        return final.sum() + sums.sum() + inputs.sum()
+
+    expected = jax.lax.scan(step, jnp.ones(2), xs)
+    carried = _platform.carried_scan(step, jnp.ones(2), xs)
+    for got, want in zip(jax.tree.leaves(carried), jax.tree.leaves(expected), strict=True):
+        np.testing.assert_allclose(got, want, rtol=1e-6)
+    np.testing.assert_allclose(
+        jax.grad(total)(2.0, _platform.carried_scan), jax.grad(total)(2.0, jax.lax.scan), rtol=1e-6
+    )
+    batched = jax.vmap(lambda s: _platform.carried_scan(step, s * jnp.ones(2), xs)[0])(jnp.arange(3.0))
+    looped = [jax.lax.scan(step, s * jnp.ones(2), xs)[0] for s in (0.0, 1.0, 2.0)]
+    np.testing.assert_allclose(batched, np.stack(looped), rtol=1e-6)
+
+
+def test_carried_scan_of_an_empty_sequence():
+    final, outputs = _platform.carried_scan(lambda c, x: (c + x, 2 * x), jnp.zeros(()), jnp.zeros(0))
+    assert float(final) == 0.0 and outputs.shape == (0,)

@@ -34,6 +34,7 @@ converges; only its covariance is too small during the first seconds.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Literal
 
 import equinox as eqx
@@ -42,7 +43,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
-from pdrjax._platform import is_traced
+from pdrjax._platform import carried_scan, is_traced
 from pdrjax.filters import DEFAULT_SCHEME, AdditiveNoiseModel, FilterResult, SigmaPointScheme, ukf_filter
 from pdrjax.filters.linalg import PACKED_COLS, PACKED_ROWS, unpack_symmetric3
 from pdrjax.params import number, require
@@ -208,6 +209,34 @@ def _cholesky3(p00, p11, p22, p01, p02, p12):
     return l00, l10, l11, l20, l21, l22, ~(ok0 & ok1 & ok2)
 
 
+def _compile_time_floats(compute: Callable[[], Array]) -> list | Array:
+    """The entries of ``compute()`` as Python floats when they are known at trace time, else the array.
+
+    Sigma-point offsets and weights usually are (the scheme's parameters are static): the closed-form filter
+    then leaves out the terms they make exactly zero (XLA may not fold ``0 · x``, which is NaN for x = inf).
+    """
+    with jax.ensure_compile_time_eval():
+        values = compute()
+        try:
+            return np.asarray(values).tolist()
+        except (jax.errors.TracerArrayConversionError, jax.errors.ConcretizationTypeError):
+            return values
+
+
+def _weighted_sum(weights, terms) -> Array | None:
+    """``Σ_j w_j t_j`` without the terms that are structurally zero: ``t_j is None`` or a Python ``w_j == 0``.
+
+    Returns None when every term is zero.
+    """
+    total = None
+    for weight, term in zip(weights, terms, strict=True):
+        if term is None or (isinstance(weight, float) and weight == 0.0):
+            continue
+        scaled = term if isinstance(weight, float) and weight == 1.0 else weight * term
+        total = scaled if total is None else total + scaled
+    return total
+
+
 def _closed_form_filter(
     model: AdditiveNoiseModel,
     observation: Array,
@@ -227,12 +256,17 @@ def _closed_form_filter(
     ``jax.vmap`` every quantity is a contiguous batch vector and each step is a handful of elementwise
     operations that XLA vectorises: no 3x3 matrix products, no strided access. Results equal
     `ukf_filter`'s to round-off (`tests/magnetics/test_online.py`).
+
+    Two choices are for the compiler: the loop is a `carried_scan` (its kernels vectorise), and offsets
+    and weights known at trace time drop the terms they make zero (the centre point of Julier's κ = 0,
+    the zeros of ``ξ_i``).
     """
     dtype = samples.dtype
     measurement = _COMPONENTWISE[model.measurement]
-    offsets = scheme.offsets(3, dtype)
-    wm, wc = scheme.weights(3, dtype)
-    num_points = offsets.shape[0]
+    offsets = _compile_time_floats(lambda: scheme.offsets(3, dtype))
+    wm = _compile_time_floats(lambda: scheme.weights(3, dtype)[0])
+    wc = _compile_time_floats(lambda: scheme.weights(3, dtype)[1])
+    num_points = len(offsets)
     q = model.process_cov[0, 0]  # the model's Q is σ² I
     r = model.measurement_cov[0, 0]
     y = observation[0]
@@ -246,17 +280,20 @@ def _closed_form_filter(
         l00, l10, l11, l20, l21, l22, repaired = _cholesky3(
             *(prior if redraw else (p00, p11, p22, p01, p02, p12))
         )
+        factor_rows = ((l00,), (l10, l11), (l20, l21, l22))
         deviations, heights = [], []
         for j in range(num_points):
-            x0, x1, x2 = offsets[j, 0], offsets[j, 1], offsets[j, 2]
-            d = (l00 * x0, l10 * x0 + l11 * x1, l20 * x0 + l21 * x1 + l22 * x2)
+            # d = L ξ_j row by row; an entry every term of which is zero stays None (structurally zero).
+            d = tuple(_weighted_sum(offsets[j][: i + 1], factor_rows[i]) for i in range(3))
             deviations.append(d)
-            heights.append(measurement((w0 + d[0], w1 + d[1], w2 + d[2]), (m0, m1, m2)))
-        predicted = sum(wm[j] * heights[j] for j in range(num_points))
+            point = tuple(wi if di is None else wi + di for wi, di in zip((w0, w1, w2), d, strict=True))
+            heights.append(measurement(point, (m0, m1, m2)))
+        predicted = _weighted_sum(wm, heights)
         dy = [heights[j] - predicted for j in range(num_points)]
-        innovation_var = sum(wc[j] * dy[j] * dy[j] for j in range(num_points)) + r
+        innovation_var = _weighted_sum(wc, [dy[j] * dy[j] for j in range(num_points)]) + r
         k0, k1, k2 = (
-            sum(wc[j] * dy[j] * deviations[j][i] for j in range(num_points)) / innovation_var
+            _weighted_sum(wc, [None if d[i] is None else dy[j] * d[i] for j, d in enumerate(deviations)])
+            / innovation_var
             for i in range(3)
         )
         observed = observed & jnp.isfinite(m0) & jnp.isfinite(m1) & jnp.isfinite(m2)
@@ -285,8 +322,7 @@ def _closed_form_filter(
     initial = (*initial_mean, *(initial_cov[i, j] for i, j in zip(PACKED_ROWS, PACKED_COLS, strict=True)))
     per_step = (samples[:, 0], samples[:, 1], samples[:, 2], mask)
     _, (posterior, prior, innovation, innovation_var, nis, log_likelihood, used, gated, repaired) = (
-        # Two steps per loop iteration let XLA fuse across steps (measured 1.3x on a 2-core CPU).
-        jax.lax.scan(step, initial, per_step, unroll=2)
+        carried_scan(step, initial, per_step)
     )
     means = jnp.stack(posterior[:3], axis=-1)
     return FilterResult(

@@ -8,7 +8,7 @@ import scipy.stats
 from _motion import FIELD_NAV, FIELD_UT, tumbling_field
 
 from pdrjax import geometry
-from pdrjax.filters import CubatureSigmaPoints, MerweSigmaPoints
+from pdrjax.filters import CubatureSigmaPoints, JulierSigmaPoints, MerweSigmaPoints
 from pdrjax.magnetics import ResidualBiasFilter, track_residual_bias
 from pdrjax.magnetics import online as online_module
 
@@ -238,6 +238,36 @@ def test_closed_form_path_equals_the_generic_filter(options):
     np.testing.assert_allclose(fast.log_likelihood, generic.log_likelihood, rtol=1e-12)
     for flag in ["used", "gated", "repaired"]:
         np.testing.assert_array_equal(getattr(fast, flag), getattr(generic, flag))
+
+
+@pytest.mark.parametrize("num_samples", [0, 1, 2])
+def test_closed_form_path_handles_the_shortest_tracks(num_samples):
+    """The closed form carries each step's sample in the loop; tracks of 0, 1 and 2 samples still agree."""
+    samples = tumbling_field(jr.PRNGKey(18), 2)[:num_samples] + 2.0
+    fast = track_residual_bias(samples, reference_field=FIELD_UT)
+    generic = track_residual_bias(samples, reference_field=FIELD_UT, implementation="generic")
+    assert fast.bias_uT.shape == (num_samples, 3)
+    np.testing.assert_allclose(fast.bias_uT, generic.bias_uT, atol=1e-10)
+    np.testing.assert_allclose(fast.bias_cov, generic.bias_cov, atol=1e-10)
+
+
+def test_closed_form_path_with_a_traced_sigma_point_scheme():
+    """Offsets and weights that are only known at run time (a traced κ) take the general sums."""
+    samples = tumbling_field(jr.PRNGKey(19), 400) + jnp.array([[3.0, 1.0, -2.0]])
+
+    def bias(kappa, implementation):
+        return track_residual_bias(
+            samples,
+            reference_field=FIELD_UT,
+            scheme=JulierSigmaPoints(kappa=kappa),
+            implementation=implementation,
+        ).bias_uT
+
+    traced = jax.jit(bias, static_argnums=1)(jnp.asarray(0.5), "closed_form")
+    static = bias(0.5, "closed_form")
+    generic = bias(0.5, "generic")
+    np.testing.assert_allclose(traced, generic, atol=1e-10)
+    np.testing.assert_allclose(static, generic, atol=1e-10)
 
 
 def test_closed_form_gradient_equals_generic_gradient():
