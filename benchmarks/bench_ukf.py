@@ -19,7 +19,8 @@ means only (dynamax is asked for ``filtered_means`` alone); a second pdrjax row 
 
 Run: ``.venv/bin/python benchmarks/bench_ukf.py`` (defaults: 2000 walks × 5000 samples, float32).
 Options: ``--walks``, ``--samples``, ``--dtype float32|float64``, ``--dynamax-walks``, ``--generic-walks``,
-``--filterpy-samples``.
+``--filterpy-samples``; ``--c-reference FILE.c`` times a hand-vectorised C filter of the same model in the
+same rounds (compiled with gcc; it reports its own steps/s, on its own random data of the same sizes).
 """
 
 from __future__ import annotations
@@ -27,6 +28,8 @@ from __future__ import annotations
 import argparse
 import os
 import platform
+import subprocess
+import tempfile
 import time
 
 
@@ -39,6 +42,13 @@ def parse_args():
     parser.add_argument("--dynamax-walks", type=int, default=200)
     parser.add_argument("--filterpy-samples", type=int, default=2000)
     parser.add_argument("--rounds", type=int, default=3, help="interleaved rounds (best of each is reported)")
+    parser.add_argument(
+        "--c-reference",
+        default=None,
+        help="a hand-vectorised C filter of the same model to time in the same rounds: a .c source (compiled "
+        "here with gcc -O3 -march=native -ffast-math -fopenmp) or a binary; it is run as `BINARY WALKS "
+        "SAMPLES` and must print its filter steps/s",
+    )
     parser.add_argument(
         "--devices",
         type=int,
@@ -198,6 +208,24 @@ def bench_filterpy(walk):
     return ukf.x.copy(), time.perf_counter() - start
 
 
+def prepare_c_reference(path: str) -> str:
+    """The C reference's binary: ``path`` itself, or ``path`` (a ``.c`` source) compiled into a temporary
+    folder."""
+    if not path.endswith(".c"):
+        return path
+    binary = os.path.join(tempfile.mkdtemp(prefix="pdrjax-bench-ukf-"), "ukf_reference")
+    command = ["gcc", "-O3", "-march=native", "-ffast-math", "-fopenmp", path, "-o", binary, "-lm"]
+    print("compiling the C reference:", " ".join(command))
+    subprocess.run(command, check=True)
+    return binary
+
+
+def run_c_reference(binary: str, walks: int, num_samples: int) -> float:
+    """Steps/s the C reference reports for ``walks`` x ``num_samples`` (it times its own filter loop)."""
+    out = subprocess.run([binary, str(walks), str(num_samples)], check=True, capture_output=True, text=True)
+    return float(out.stdout.split()[-1])
+
+
 def main():
     dtype = jnp.float32 if ARGS.dtype == "float32" else jnp.float64
     walks, num_samples = ARGS.walks, ARGS.samples
@@ -248,6 +276,8 @@ def main():
     prefix = min(ARGS.filterpy_samples, num_samples)
     filterpy_name = "filterpy UnscentedKalmanFilter (1 walk, Python)"
     best = {name: float("inf") for name in [*prepared, filterpy_name]}
+    c_binary = prepare_c_reference(ARGS.c_reference) if ARGS.c_reference else None
+    c_rate = 0.0
     outputs = {}
     for round_index in range(ARGS.rounds):
         print(f"round {round_index + 1}: load average {os.getloadavg()[0]:.2f}")
@@ -256,6 +286,8 @@ def main():
             best[name] = min(best[name], seconds)
         final, seconds = bench_filterpy(samples[0, :prefix])
         best[filterpy_name] = min(best[filterpy_name], seconds)
+        if c_binary:
+            c_rate = max(c_rate, run_c_reference(c_binary, walks, num_samples))
 
     reference = np.asarray(outputs["pdrjax closed-form (vmap)"][:, -1])
     rows = []
@@ -280,9 +312,20 @@ def main():
         rate = w * t / seconds
         rates[name] = rate
         print(f"{name:50s} {w:6d} {t:8d} {seconds:9.3f} {rate:11.3e} {compile_s:9.2f} {diff:24.2e}")
+    if c_binary:
+        print(
+            f"{'C reference (' + os.path.basename(ARGS.c_reference) + ', its own timing)':50s} {walks:6d} "
+            f"{num_samples:8d} {walks * num_samples / c_rate:9.3f} {c_rate:11.3e}"
+        )
     ours = rates["pdrjax closed-form (vmap)"]
     print()
     print(f"target >= 2e7 steps/s: {ours:.3e} -> {'met' if ours >= 2e7 else 'NOT met'}")
+    if c_binary:
+        plain = rates.get("pdrjax closed-form, plain jit(vmap), 1 device", ours)
+        for label, rate in [("plain jit(vmap)", plain), ("sharded", ours)]:
+            print(
+                f"vs the C reference, pdrjax {label}: {rate / c_rate:.3f}x (target >= 0.25x on the plain path)"
+            )
     for name, factor in [
         ("filterpy UnscentedKalmanFilter (1 walk, Python)", 2000),
         ("dynamax unscented_kalman_filter (vmap)", 10),

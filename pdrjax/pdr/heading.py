@@ -125,6 +125,9 @@ class GyroBiasSource(eqx.Module):
     """Where the gyro bias subtracted before integration comes from."""
 
     name: ClassVar[str]
+    uses_field: ClassVar[bool] = False
+    """Whether the estimate depends on ``field_body`` (`Alignment.align_each` then aligns each field on
+    its own)."""
 
     @abc.abstractmethod
     def estimate(
@@ -203,6 +206,7 @@ class StillPhaseVectors(GyroBiasSource):
     window_s: Float[Array, ""] = number(5.0)
     endpoint_s: Float[Array, ""] = number(0.5)
     name: ClassVar[str] = "still_vectors"
+    uses_field: ClassVar[bool] = True
 
     def __check_init__(self):
         require(self, "endpoint_s", lambda v: v >= 0, "≥ 0 s")
@@ -305,11 +309,7 @@ class Alignment(eqx.Module):
         with fewer than two, from the first ``fallback_s`` seconds from it; the gyro bias from
         ``gyro_bias``; then `gyro_attitude` with ``tilt_gain``.
         """
-        index = jnp.arange(still.shape[0])
-        still = still & (index < start)
-        samples = jnp.maximum(2, jnp.round(self.fallback_s * jnp.asarray(fs))).astype(index.dtype)
-        window = (index >= start) & (index < start + samples)
-        aligning = jnp.where(jnp.sum(still) >= 2, still, window)
+        still, aligning = self._aligning(still, fs, start)
         initial, heading0 = initial_attitude(acc, field_body, aligning, self.declination_rad)
         attitude = gyro_attitude(
             initial,
@@ -321,3 +321,45 @@ class Alignment(eqx.Module):
             tilt_gain=self.tilt_gain,
         )
         return attitude, heading0
+
+    def _aligning(self, still: Array, fs, start) -> tuple[Array, Array]:
+        """The still samples before ``start``, and the samples the initial attitude is taken from: those,
+        or the first ``fallback_s`` seconds from ``start`` when there are fewer than two."""
+        index = jnp.arange(still.shape[0])
+        still = still & (index < start)
+        samples = jnp.maximum(2, jnp.round(self.fallback_s * jnp.asarray(fs))).astype(index.dtype)
+        window = (index >= start) & (index < start + samples)
+        return still, jnp.where(jnp.sum(still) >= 2, still, window)
+
+    @eqx.filter_jit
+    def align_each(
+        self,
+        acc: Float[Array, "T 3"],
+        gyr: Float[Array, "T 3"],
+        fields_body: tuple[Float[Array, "T 3"], ...],
+        fs: Float[ArrayLike, ""],
+        still: Bool[Array, " T"],
+        start: Int[ArrayLike, ""],
+    ) -> tuple[tuple[Float[Array, "T 4"], Float[Array, ""]], ...]:
+        """`align` for several fields of one recording (the schemes' calibrations): one ``(attitude,
+        heading0)`` per field.
+
+        When the gyro bias does not use the field (``gyro_bias.uses_field`` False), the fields differ
+        only in the initial heading, and the attitude is propagated once and turned about the vertical
+        for each of the others: exact, since such a turn of the initial attitude commutes with the
+        propagation (the rates act in the body frame, and the tilt correction only sees the body-frame
+        vertical, which a turn about the world vertical leaves alone). Equal to `align` per field to
+        round-off (`tests/pdr/test_heading.py`).
+        """
+        if not fields_body:
+            return ()
+        if self.gyro_bias.uses_field:
+            return tuple(self.align(acc, gyr, f, fs, still, start) for f in fields_body)
+        attitude, heading0 = self.align(acc, gyr, fields_body[0], fs, still, start)
+        _, aligning = self._aligning(still, fs, start)
+        aligned = [(attitude, heading0)]
+        for field_body in fields_body[1:]:
+            _, heading = initial_attitude(acc, field_body, aligning, self.declination_rad)
+            turn = geometry.quat_from_euler(0.0, 0.0, heading - heading0).astype(attitude.dtype)
+            aligned.append((geometry.quat_multiply(turn, attitude), heading))
+        return tuple(aligned)

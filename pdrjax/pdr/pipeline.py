@@ -289,58 +289,79 @@ def fit_calibration(
 def _prepare(
     recording: Recording,
     params: PdrParams,
-    scheme: str,
+    schemes: tuple[str, ...],
     max_samples: int,
     fit: EllipsoidFit | None = None,
-) -> _Prepared:
-    """Steps 1–4 of the module docstring: calibration per scheme, alignment, gyro attitude."""
-    if scheme not in SCHEMES:
-        raise ValueError(f"run: scheme must be one of {SCHEMES}, got {scheme!r}")
+) -> dict[str, _Prepared]:
+    """Steps 1–4 of the module docstring for each scheme: calibration, alignment, gyro attitude. The
+    schemes share the calibration fit, and the attitude propagation where only their initial heading
+    differs (`Alignment.align_each`)."""
+    unknown = [s for s in schemes if s not in SCHEMES]
+    if unknown:
+        raise ValueError(f"run: scheme must be one of {SCHEMES}, got {unknown[0]!r}")
     if not isinstance(params, PdrParams):
         raise TypeError(f"run: params must be a PdrParams, got {type(params).__name__}")
     if not is_traced(recording.acc, recording.still, recording.walk, recording.calibration):
-        _check_recording(recording, scheme)
+        for scheme in schemes:
+            _check_recording(recording, scheme)
     still, walk = recording.still & recording.valid, recording.walk & recording.valid
     first_walk = jnp.argmax(walk)
 
     fit = fit_calibration(recording, max_samples, params.calibration) if fit is None else fit
     # Without a usable fit the mean magnitude stands in (the result is flagged by fit.ok anyway).
     mean_strength = jnp.mean(jnp.linalg.norm(recording.mag, axis=-1))
-    reference_field = jnp.where(fit.ok & (scheme != "uncalibrated"), fit.field, mean_strength)
-    nis_rejected = None
-    if scheme == "uncalibrated":
-        field = recording.mag
-    else:
-        # A failed fit (flagged in result.fit) falls back to the raw readings rather than NaN.
-        field = jnp.where(fit.ok, fit.correct(recording.mag), recording.mag)
-        if scheme == "online":
-            field, nis_rejected = params.fusion.track_bias(field, reference_field, walk, params.bias_filter)
+    calibrated = {}  # scheme: (field, reference field, NIS-rejected samples or None)
+    for scheme in schemes:
+        reference_field = jnp.where(fit.ok & (scheme != "uncalibrated"), fit.field, mean_strength)
+        nis_rejected = None
+        if scheme == "uncalibrated":
+            field = recording.mag
+        else:
+            # A failed fit (flagged in result.fit) falls back to the raw readings rather than NaN.
+            field = jnp.where(fit.ok, fit.correct(recording.mag), recording.mag)
+            if scheme == "online":
+                field, nis_rejected = params.fusion.track_bias(
+                    field, reference_field, walk, params.bias_filter
+                )
+        calibrated[scheme] = (field, reference_field, nis_rejected)
 
     alignment = params.alignment
-    attitude, heading0 = alignment.align(recording.acc, recording.gyr, field, recording.fs, still, first_walk)
-    fusion = _SCHEME_FUSION.get(scheme, params.fusion)
-    context = fusion.context(
-        FusionInputs(
-            field_uT=field,
-            attitude=attitude,
-            fs=recording.fs,
-            walk=walk,
-            initial_heading=heading0,
-            reference_field_uT=reference_field,
-            nis_rejected=nis_rejected,
-            declination_rad=alignment.declination_rad,
+    aligned = alignment.align_each(
+        recording.acc,
+        recording.gyr,
+        tuple(field for field, _, _ in calibrated.values()),
+        recording.fs,
+        still,
+        first_walk,
+    )
+    prepared = {}
+    for (scheme, (field, reference_field, nis_rejected)), (attitude, heading0) in zip(
+        calibrated.items(), aligned, strict=True
+    ):
+        fusion = _SCHEME_FUSION.get(scheme, params.fusion)
+        context = fusion.context(
+            FusionInputs(
+                field_uT=field,
+                attitude=attitude,
+                fs=recording.fs,
+                walk=walk,
+                initial_heading=heading0,
+                reference_field_uT=reference_field,
+                nis_rejected=nis_rejected,
+                declination_rad=alignment.declination_rad,
+            )
         )
-    )
-    return _Prepared(
-        field=field,
-        attitude=attitude,
-        walk=walk,
-        heading0=heading0,
-        gyro_at_start=geometry.heading_from_quat(attitude[first_walk]),
-        fit=fit,
-        fusion=fusion,
-        context=context,
-    )
+        prepared[scheme] = _Prepared(
+            field=field,
+            attitude=attitude,
+            walk=walk,
+            heading0=heading0,
+            gyro_at_start=geometry.heading_from_quat(attitude[first_walk]),
+            fit=fit,
+            fusion=fusion,
+            context=context,
+        )
+    return prepared
 
 
 def run(
@@ -367,7 +388,7 @@ def run(
             which no step is detected. Under jit/vmap these show as ``fit.ok`` False or zero steps.
     """
     params = preset_params(recording) if params is None else params
-    prepared = _prepare(recording, params, scheme, max_calibration_samples, fit)
+    prepared = _prepare(recording, params, (scheme,), max_calibration_samples, fit)[scheme]
     return _from_steps(params, prepared, _detect(recording, params, max_steps), recording.acc.dtype)
 
 
@@ -385,16 +406,12 @@ def run_schemes(
     unknown = [s for s in schemes if s not in SCHEMES]
     if unknown:
         raise ValueError(f"run_schemes: schemes must be among {SCHEMES}, got {unknown}")
-    # The calibration fit and the steps do not depend on the scheme: computed once for all of them.
-    fit = fit_calibration(recording, max_calibration_samples, params.calibration)
+    # The calibration fit, the steps and (where only the initial heading differs) the attitude do not
+    # depend on the scheme: computed once for all of them.
+    prepared = _prepare(recording, params, tuple(schemes), max_calibration_samples)
     steps = _detect(recording, params, max_steps)
     dtype = recording.acc.dtype
-    return {
-        scheme: _from_steps(
-            params, _prepare(recording, params, scheme, max_calibration_samples, fit), steps, dtype
-        )
-        for scheme in schemes
-    }
+    return {scheme: _from_steps(params, prepared[scheme], steps, dtype) for scheme in schemes}
 
 
 def _headings(attitude: Array, field: Array, declination_rad) -> tuple[Array, Array]:
@@ -475,7 +492,7 @@ def run_smooth(
                 f"run_smooth: steps.min_interval_s · fs = {needed:.0f} samples does not fit interval_window="
                 f"{interval_window}; pass interval_window={int(needed) + 2} or more"
             )
-    prepared = _prepare(recording, params, scheme, max_calibration_samples, fit)
+    prepared = _prepare(recording, params, (scheme,), max_calibration_samples, fit)[scheme]
     return _relaxed_from_prepared(recording, params, prepared, interval_window)
 
 

@@ -11,6 +11,7 @@ from _motion import short_session
 from pdrjax import geometry
 from pdrjax.magnetics import ErrorRanges, SpherePrior
 from pdrjax.pdr import (
+    Alignment,
     Calibration,
     Eq33,
     Kim,
@@ -125,6 +126,28 @@ def _turning_hand(bias, seconds=30.0, fs=50.0, seed=0):
     )
     gyr = jnp.asarray(omega + bias + 0.005 * rng.standard_normal((t.size, 3)))
     return gyr, acc, field, fs
+
+
+@pytest.mark.parametrize("gyro_bias", [StillPhaseMean(), StillPhaseVectors()], ids=["still", "still_vectors"])
+def test_align_each_equals_align_for_every_field(gyro_bias):
+    """Fields that differ in heading (the schemes' calibrations) share one propagation when the gyro bias
+    does not read the field; either way each result is `align`'s for that field."""
+    gyr, acc, field, fs = _turning_hand(np.deg2rad(np.array([0.3, -0.2, 0.1])))
+    turn = jnp.broadcast_to(geometry.quat_from_euler(0.0, 0.0, 0.7), (field.shape[0], 4))
+    turned = geometry.quat_rotate(turn, field)  # another heading
+    offset = field + jnp.array([[3.0, -2.0, 1.0]])  # a residual hard iron: another heading and bias input
+    still = jnp.arange(gyr.shape[0]) < 500
+    alignment = Alignment(gyro_bias=gyro_bias, tilt_gain=0.05, declination_rad=0.1)
+    each = alignment.align_each(acc, gyr, (field, turned, offset), fs, still, 500)
+    for body_field, (attitude, heading0) in zip((field, turned, offset), each, strict=True):
+        alone, alone_heading0 = alignment.align(acc, gyr, body_field, fs, still, 500)
+        np.testing.assert_allclose(heading0, alone_heading0, atol=1e-12)
+        # q and −q are one rotation: compare the rotation matrices.
+        np.testing.assert_allclose(
+            geometry.quat_to_matrix(attitude), geometry.quat_to_matrix(alone), atol=1e-9
+        )
+    assert not np.allclose(each[0][0], each[1][0])  # the headings differ, so do the attitudes
+    assert alignment.align_each(acc, gyr, (), fs, still, 500) == ()
 
 
 def test_still_phase_vectors_separate_the_bias_from_a_turning_hand():
