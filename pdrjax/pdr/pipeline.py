@@ -10,7 +10,8 @@ checks and its hard and relaxed form side by side:
    prior for phones waved by hand), ``online`` (initial + residual-bias UKF during the walk, Eq. 11–24,
    `pdrjax.magnetics.ResidualBiasFilter`); ``gyro_only`` and ``mag_only`` as references;
 3. initial heading: tilt-compensated magnetic heading of the mean still-phase field (Eq. 28–30);
-4. gyro attitude by quaternion propagation (Eq. 31–32) from that initial attitude (`Alignment.align`);
+4. gyro attitude by quaternion propagation (Eq. 31–32) from that initial attitude (`Alignment.align`;
+   `run_schemes` propagates it once for all schemes when only their initial heading differs);
 5. steps (Eq. 26, `StepDetection`) and their lengths (Eq. 27, a `StepLength`: `Power`, `Kim`,
    `Constant`); per step the gyro heading and the magnetic heading (tilt compensated with the gyro's
    roll and pitch), fused by a `HeadingFusion` strategy: `Eq33` (the paper's, default) or `Robust`
