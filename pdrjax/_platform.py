@@ -134,7 +134,7 @@ def carried_scan(step, init, xs, *, unroll: int = 1):
     every kernel of the loop body that reads it, and those kernels then reload the slice index for every
     element and are not vectorised. Here the scanned sequence is the *following* input, which the body only
     forwards to the carry, so the kernels that compute read plain buffers: the vmapped residual-bias filter
-    ran 2.4x faster (2000 walks x 5000 samples, float32, `benchmarks/bench_ukf.py`).
+    ran 2.1x faster with it (2000 walks x 5000 samples, float32, plain `jit(vmap)`).
 
     ``xs`` must be a non-empty pytree of arrays with a common leading axis (``lax.scan``'s ``length`` and
     ``reverse`` are not offered).
