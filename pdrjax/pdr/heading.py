@@ -125,9 +125,10 @@ class GyroBiasSource(eqx.Module):
     """Where the gyro bias subtracted before integration comes from."""
 
     name: ClassVar[str]
-    uses_field: ClassVar[bool] = False
-    """Whether the estimate depends on ``field_body`` (`Alignment.align_each` then aligns each field on
-    its own)."""
+    uses_field: ClassVar[bool] = True
+    """Whether the estimate may depend on ``field_body``: `Alignment.align_each` then aligns each field
+    on its own. True unless a source declares otherwise (a new source that reads the field and forgets
+    to say so would otherwise get the first field's bias for every field)."""
 
     @abc.abstractmethod
     def estimate(
@@ -149,6 +150,7 @@ class StillPhaseMean(GyroBiasSource):
     zero when there is no still phase of at least two samples."""
 
     name: ClassVar[str] = "still"
+    uses_field: ClassVar[bool] = False
 
     def estimate(self, gyr, still, **_):
         return jnp.where(jnp.sum(still) >= 2, masked_mean(gyr, still), 0.0)
@@ -162,6 +164,7 @@ class FactoryCalibrated(GyroBiasSource):
     from the turn. The choice without any still phase (e.g. the Tyrex walks)."""
 
     name: ClassVar[str] = "none"
+    uses_field: ClassVar[bool] = False
 
     def estimate(self, gyr, still, **_):
         return jnp.zeros(gyr.shape[-1:], gyr.dtype)
@@ -206,7 +209,6 @@ class StillPhaseVectors(GyroBiasSource):
     window_s: Float[Array, ""] = number(5.0)
     endpoint_s: Float[Array, ""] = number(0.5)
     name: ClassVar[str] = "still_vectors"
-    uses_field: ClassVar[bool] = True
 
     def __check_init__(self):
         require(self, "endpoint_s", lambda v: v >= 0, "≥ 0 s")

@@ -1,4 +1,5 @@
 import dataclasses
+from typing import ClassVar
 
 import equinox as eqx
 import jax
@@ -14,6 +15,7 @@ from pdrjax.pdr import (
     Alignment,
     Calibration,
     Eq33,
+    GyroBiasSource,
     Kim,
     PdrParams,
     Power,
@@ -128,7 +130,20 @@ def _turning_hand(bias, seconds=30.0, fs=50.0, seed=0):
     return gyr, acc, field, fs
 
 
-@pytest.mark.parametrize("gyro_bias", [StillPhaseMean(), StillPhaseVectors()], ids=["still", "still_vectors"])
+class _FieldReadingBias(GyroBiasSource):
+    """A user's source that reads the field and does not declare ``uses_field``."""
+
+    name: ClassVar[str] = "field_reading"
+
+    def estimate(self, gyr, still, *, acc, field_body, fs):
+        return 1e-4 * jnp.mean(field_body, axis=0)
+
+
+@pytest.mark.parametrize(
+    "gyro_bias",
+    [StillPhaseMean(), StillPhaseVectors(), _FieldReadingBias()],
+    ids=["still", "still_vectors", "undeclared"],
+)
 def test_align_each_equals_align_for_every_field(gyro_bias):
     """Fields that differ in heading (the schemes' calibrations) share one propagation when the gyro bias
     does not read the field; either way each result is `align`'s for that field."""
