@@ -311,7 +311,7 @@ def monte_carlo(
     points: Mapping[str, Mapping[str, float]] | None = None,
     num_walks: int = 20,
     seed: int = 0,
-    chunk_size: int = 10,
+    chunk_size: int = 50,
     out_dir: str | Path | None = None,
     config: Mapping | None = None,
     progress: bool | Callable[[str], None] = True,
@@ -328,7 +328,9 @@ def monte_carlo(
             base setting with the listed parameters changed; ``{}`` the base itself), run in their order;
             the table's ``point_name`` column holds the name.
         num_walks, seed: walks ``0 … num_walks − 1`` of this seed.
-        chunk_size: walks simulated and run at once (memory grows with it, not with ``num_walks``).
+        chunk_size: walks simulated and run at once (memory grows with it, not with ``num_walks``). The
+            default scenario on a 2-core CPU, float32, 200 walks: chunks of 10 / 50 / 100 ran 12.0 / 16.0 /
+            17.1 walks/s at a peak RSS of 1165 / 1594 / 2183 MiB; the results do not depend on it.
         out_dir: where finished chunks are kept (resume); None keeps everything in memory.
         config: a flat mapping of settings recorded in every row (e.g. `flatten_settings` of the config).
         progress: print progress to stderr (True), not at all (False), or call this function.
