@@ -56,6 +56,12 @@ def _jaxlib_version() -> tuple[int, ...] | None:
         return None
 
 
+def _jaxlib_in(low: tuple[int, ...], high: tuple[int, ...]) -> bool:
+    """Whether the installed jaxlib is at least ``low`` and below ``high`` (False when it is not found)."""
+    version = _jaxlib_version()
+    return version is not None and low <= version < high
+
+
 YNN_FUSION_FLAG = "--xla_cpu_experimental_ynn_fusion_type"
 
 
@@ -75,14 +81,13 @@ def avoid_ynn_miscompile() -> str | None:
         What was set, or None.
     """
     flags = os.environ.get("XLA_FLAGS", "")
-    version = _jaxlib_version()
-    if YNN_FUSION_FLAG in flags or version is None or not (0, 10, 0) <= version < (0, 11, 0):
+    if YNN_FUSION_FLAG in flags or not _jaxlib_in((0, 10, 0), (0, 11, 0)):
         return None
     if _backend_started():
         # Too late to change: say so instead of computing wrong in silence.
         warnings.warn(
             f"pdrjax: JAX started before pdrjax was imported, so XLA:CPU's YNNPACK fusions stay on; on "
-            f"jaxlib {'.'.join(map(str, version))} they compute some jitted float32 reductions wrong. "
+            f"jaxlib {'.'.join(map(str, _jaxlib_version()))} they compute some jitted float32 reductions wrong. "
             f"Import pdrjax before the first JAX computation, or set XLA_FLAGS={YNN_FUSION_FLAG}= "
             "(or compute in float64)",
             RuntimeWarning,
@@ -119,8 +124,7 @@ def avoid_lapack_pool_deadlock() -> str | None:
     """
     if "PJRT_NPROC" in os.environ or "NPROC" in os.environ:
         return None
-    version = _jaxlib_version()
-    if version is None or not (0, 10, 0) <= version < (0, 11, 1):
+    if not _jaxlib_in((0, 10, 0), (0, 11, 1)):
         return None
     os.environ["PJRT_NPROC"] = str(max(8, os.cpu_count() or 1))
     return f"PJRT_NPROC={os.environ['PJRT_NPROC']}"

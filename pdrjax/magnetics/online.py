@@ -35,7 +35,7 @@ converges; only its covariance is too small during the first seconds.
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Literal
+from typing import Any, Literal
 
 import equinox as eqx
 import jax
@@ -209,8 +209,9 @@ def _cholesky3(p00, p11, p22, p01, p02, p12):
     return l00, l10, l11, l20, l21, l22, ~(ok0 & ok1 & ok2)
 
 
-def _compile_time_floats(compute: Callable[[], Array]) -> list | Array:
-    """The entries of ``compute()`` as Python floats when they are known at trace time, else the array.
+def _compile_time_floats(compute: Callable[[], Any]) -> Any:
+    """``compute()``'s arrays as (nested lists of) Python floats when they are known at trace time, else
+    the arrays themselves.
 
     Sigma-point offsets and weights usually are (the scheme's parameters are static): the closed-form filter
     then leaves out the terms they make exactly zero (XLA may not fold ``0 · x``, which is NaN for x = inf).
@@ -218,7 +219,7 @@ def _compile_time_floats(compute: Callable[[], Array]) -> list | Array:
     with jax.ensure_compile_time_eval():
         values = compute()
         try:
-            return np.asarray(values).tolist()
+            return jax.tree.map(lambda v: np.asarray(v).tolist(), values)
         except (jax.errors.TracerArrayConversionError, jax.errors.ConcretizationTypeError):
             return values
 
@@ -255,7 +256,8 @@ def _closed_form_filter(
     scalars (3 mean, 6 covariance entries) and the samples as three component series, so that under
     ``jax.vmap`` every quantity is a contiguous batch vector and each step is a handful of elementwise
     operations that XLA vectorises: no 3x3 matrix products, no strided access. Results equal
-    `ukf_filter`'s to round-off (`tests/magnetics/test_online.py`).
+    `ukf_filter`'s to round-off (`tests/magnetics/test_online.py`). ``samples`` are finite: `_track`
+    replaces the non-finite rows and takes them out of ``mask``.
 
     Two choices are for the compiler: the loop is a `carried_scan` (its kernels vectorise), and offsets
     and weights known at trace time drop the terms they make zero (the centre point of Julier's κ = 0,
@@ -263,9 +265,7 @@ def _closed_form_filter(
     """
     dtype = samples.dtype
     measurement = _COMPONENTWISE[model.measurement]
-    offsets = _compile_time_floats(lambda: scheme.offsets(3, dtype))
-    wm = _compile_time_floats(lambda: scheme.weights(3, dtype)[0])
-    wc = _compile_time_floats(lambda: scheme.weights(3, dtype)[1])
+    offsets, (wm, wc) = _compile_time_floats(lambda: (scheme.offsets(3, dtype), scheme.weights(3, dtype)))
     num_points = len(offsets)
     q = model.process_cov[0, 0]  # the model's Q is σ² I
     r = model.measurement_cov[0, 0]
@@ -296,7 +296,6 @@ def _closed_form_filter(
             / innovation_var
             for i in range(3)
         )
-        observed = observed & jnp.isfinite(m0) & jnp.isfinite(m1) & jnp.isfinite(m2)
         innovation = jnp.where(observed, y, predicted) - predicted
         nis = innovation * innovation / innovation_var
         gated = observed & (False if gate is None else nis > gate)

@@ -351,7 +351,7 @@ class Alignment(eqx.Module):
         for each of the others: exact, since such a turn of the initial attitude commutes with the
         propagation (the rates act in the body frame, and the tilt correction only sees the body-frame
         vertical, which a turn about the world vertical leaves alone). Equal to `align` per field to
-        round-off (`tests/pdr/test_heading.py`).
+        round-off (`tests/pdr/test_pdr.py`).
         """
         if not fields_body:
             return ()

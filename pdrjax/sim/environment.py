@@ -71,8 +71,9 @@ def dipole_field(
         unit = [r[i] / distance for i in range(3)]
         moment = [moment_Am2[j, i] for i in range(3)]
         along = moment[0] * unit[0] + moment[1] * unit[1] + moment[2] * unit[2]
+        cube = distance**3
         for i in range(3):
-            total[i] = total[i] + _MU0_OVER_4PI_UT * (3.0 * along * unit[i] - moment[i]) / distance**3
+            total[i] = total[i] + _MU0_OVER_4PI_UT * (3.0 * along * unit[i] - moment[i]) / cube
     return jnp.stack(total, axis=-1)
 
 
