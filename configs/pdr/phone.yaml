@@ -26,3 +26,8 @@ fusion:
 # sphere of the data's own radius (a MAP fit, pdrjax.magnetics.SpherePrior) instead of running away.
 calibration:
   prior: sphere
+# A phone turned in the hand (portrait to landscape, turned round) turns the device heading while the
+# walker goes straight on: the steps' acceleration axis tells the two apart (pdrjax.pdr.WalkingDirection;
+# a walk in one pose is left exactly as it was).
+walking_direction:
+  enabled: true

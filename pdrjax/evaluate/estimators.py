@@ -313,8 +313,9 @@ def drive_with_heading(
     offset_rad: float = 0.0,
 ) -> PdrResult:
     """``result`` with its headings replaced by an external heading signal sampled at the step samples,
-    e.g. an `Estimate`'s ``t_s, heading_rad`` (the phone's fused orientation): the steps and step lengths
-    stay, so that a comparison isolates the heading.
+    e.g. an `Estimate`'s ``t_s, heading_rad`` (the phone's fused orientation): the steps, the step lengths
+    and the pose correction of the walking direction (``result.pose_correction_rad``, which turns a device
+    heading into the walking direction) stay, so that a comparison isolates the heading.
 
     Args:
         heading_t_s: ``(A,)`` times of the signal on the recording's clock.
@@ -324,6 +325,7 @@ def drive_with_heading(
     t_steps = np.asarray(recording.t)[np.asarray(result.steps.index)]
     unwrapped = np.unwrap(np.asarray(heading_rad, float))
     heading = jnp.asarray(np.interp(t_steps, heading_t_s, unwrapped) + offset_rad, result.lengths_m.dtype)
+    heading = heading + result.pose_correction_rad.astype(heading.dtype)
     start = jnp.zeros(2, result.lengths_m.dtype)
     positions = dead_reckon(result.lengths_m, heading, result.steps.mask, start)
     return eqx.tree_at(

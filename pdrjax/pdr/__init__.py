@@ -5,7 +5,8 @@ one `PdrParams` tree of stage Modules: `StepDetection`, a `StepLength` (`Power`,
 `HeadingFusion` (`Eq33`, `Robust`), `pdrjax.magnetics.ResidualBiasFilter` and `Alignment` (with a
 `GyroBiasSource`: `StillPhaseMean`, `FactoryCalibrated`, `StillPhaseVectors`). Beyond the paper: `detect_disturbance`
 (per-sample magnetic disturbance tests with reasons) and `robust_heading` / `heading_filter` (a heading
-that survives them), in the pipeline as ``PdrParams(fusion=Robust())``. Presets: `PRESETS` (``paper``,
+that survives them), in the pipeline as ``PdrParams(fusion=Robust())``; `WalkingDirection` (the heading of
+a hand-held phone that changes pose, from the steps' acceleration axes, `step_axes`). Presets: `PRESETS` (``paper``,
 ``phone`` = `phone_params`); ``Recording.pdr_preset`` picks the one a call without parameters uses
 (`preset_params`).
 """
@@ -64,6 +65,9 @@ from pdrjax.pdr.steps import Steps as Steps
 from pdrjax.pdr.steps import detect_steps as detect_steps
 from pdrjax.pdr.trajectory import closed_loop_error_percent as closed_loop_error_percent
 from pdrjax.pdr.trajectory import dead_reckon as dead_reckon
+from pdrjax.pdr.walking_direction import StepAxes as StepAxes
+from pdrjax.pdr.walking_direction import WalkingDirection as WalkingDirection
+from pdrjax.pdr.walking_direction import step_axes as step_axes
 
 __all__ = [
     "FUSIONS",
@@ -93,11 +97,13 @@ __all__ = [
     "Robust",
     "RobustHeading",
     "SmoothPdrResult",
+    "StepAxes",
     "StepDetection",
     "StepLength",
     "Steps",
     "StillPhaseMean",
     "StillPhaseVectors",
+    "WalkingDirection",
     "butter2_lowpass",
     "calibration_samples",
     "closed_loop_error_percent",
@@ -115,6 +121,7 @@ __all__ = [
     "run",
     "run_schemes",
     "run_smooth",
+    "step_axes",
     "step_lengths",
     "tilt_from_gravity",
 ]

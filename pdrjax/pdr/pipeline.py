@@ -48,6 +48,7 @@ from pdrjax.pdr.robust_heading import Robust
 from pdrjax.pdr.step_length import Power, StepLength
 from pdrjax.pdr.steps import StepDetection, Steps
 from pdrjax.pdr.trajectory import closed_loop_error_percent, dead_reckon
+from pdrjax.pdr.walking_direction import WalkingDirection
 from pdrjax.types import Recording
 
 __all__ = [
@@ -108,6 +109,8 @@ class PdrParams(eqx.Module):
         bias_filter: `pdrjax.magnetics.ResidualBiasFilter` (the online scheme's UKF noises).
         alignment: `Alignment` (gyro-bias source, tilt gain, declination).
         calibration: `Calibration` (the initial calibration's fit: plain or with a prior).
+        walking_direction: `WalkingDirection` (the heading of a hand-held phone that changes pose; off
+            by default, on in the phone preset).
 
     A parameter is named by its path, e.g. ``"fusion.alpha"`` or ``"length.tau"``, in sweeps, fits and
     results tables (`pdrjax.params.set_paths`).
@@ -119,6 +122,7 @@ class PdrParams(eqx.Module):
     bias_filter: ResidualBiasFilter = eqx.field(default_factory=ResidualBiasFilter)
     alignment: Alignment = eqx.field(default_factory=Alignment)
     calibration: Calibration = eqx.field(default_factory=Calibration)
+    walking_direction: WalkingDirection = eqx.field(default_factory=WalkingDirection)
 
     def __check_init__(self):
         for name, kind in (
@@ -128,6 +132,7 @@ class PdrParams(eqx.Module):
             ("bias_filter", ResidualBiasFilter),
             ("alignment", Alignment),
             ("calibration", Calibration),
+            ("walking_direction", WalkingDirection),
         ):
             if not isinstance(getattr(self, name), kind):
                 raise TypeError(f"PdrParams: {name} must be a {kind.__name__}, got {getattr(self, name)!r}")
@@ -145,8 +150,9 @@ def phone_params() -> PdrParams:
     keep equal to this; the numbers and their sources are there): the gyro bias matched to the rotation
     of gravity and the field over the still phase (`StillPhaseVectors`), gravity-aided tilt (gain 0.1),
     a sphere prior on the hand-waved calibration, a 0.6 m/s² step threshold, Weinberg's p = 1/4 with
-    τ = 0.45, the disturbance-aware heading (`Robust`), and the IPIN 2023 site's declination (≈ +4°,
-    Nuremberg; set ``alignment.declination_rad`` for another site)."""
+    τ = 0.45, the disturbance-aware heading (`Robust`), the IPIN 2023 site's declination (≈ +4°,
+    Nuremberg; set ``alignment.declination_rad`` for another site) and the pose-change correction of
+    the walking direction (`WalkingDirection`)."""
     return PdrParams(
         steps=StepDetection(threshold_mps2=0.6),
         length=Power(tau=0.45, exponent=0.25),
@@ -155,6 +161,7 @@ def phone_params() -> PdrParams:
             gyro_bias=StillPhaseVectors(), tilt_gain=0.1, declination_rad=0.06981317007977318
         ),
         calibration=Calibration(prior=SpherePrior()),
+        walking_direction=WalkingDirection(enabled=True),
     )
 
 
@@ -178,7 +185,10 @@ class PdrResult(eqx.Module):
 
     Attributes:
         positions_m: ``(S, 2)`` (east, north) after each step, m; the last row is the end point.
-        heading_rad: ``(S,)`` heading used for each step.
+        heading_rad: ``(S,)`` heading used for each step (the walking direction: the fused device heading
+            plus ``pose_correction_rad``).
+        pose_correction_rad: ``(S,)`` `WalkingDirection`'s correction for the phone's pose (0 without
+            pose changes, or when it is off).
         lengths_m: ``(S,)`` step lengths.
         steps: the detected `Steps`.
         fused: ``(S,)`` where Eq. 33's fusion case applied.
@@ -188,6 +198,7 @@ class PdrResult(eqx.Module):
 
     positions_m: Float[Array, "S 2"]
     heading_rad: Float[Array, " S"]
+    pose_correction_rad: Float[Array, " S"]
     lengths_m: Float[Array, " S"]
     steps: Steps
     fused: Bool[Array, " S"]
@@ -200,7 +211,8 @@ class SmoothPdrResult(eqx.Module):
 
     Attributes:
         positions_m: ``(T, 2)`` (east, north) after each sample, m; the last row is the end point.
-        heading_rad: ``(T,)`` heading after each sample (that of the last step, in the soft sense).
+        heading_rad: ``(T,)`` heading after each sample (that of the last step, in the soft sense; the
+            walking direction, with `WalkingDirection`'s pose correction).
         step_weight: ``(T,)`` how much of a step sample k is, in [0, 1].
         distance_m: ``()`` the distance walked (``Σ w_k S_k``).
         num_steps: ``()`` the soft step count ``Σ w_k``.
@@ -245,6 +257,8 @@ class _Prepared(eqx.Module):
     """What both decision modes need before the steps."""
 
     field: Array  # (T, 3) the magnetometer as the scheme corrects it
+    acc: Array  # (T, 3) the accelerometer (the walking direction's step axes)
+    fs: Array  # () sample rate, Hz
     attitude: Array  # (T, 4) gyro attitude
     walk: Array  # (T,) walking samples
     heading0: Array  # () initial (magnetic) heading
@@ -354,6 +368,8 @@ def _prepare(
         )
         prepared[scheme] = _Prepared(
             field=field,
+            acc=recording.acc,
+            fs=jnp.asarray(recording.fs),
             attitude=attitude,
             walk=walk,
             heading0=heading0,
@@ -435,6 +451,27 @@ def _detect(recording: Recording, params: PdrParams, max_steps: int) -> Steps:
     return steps
 
 
+def _pose_correction(params: PdrParams, prepared: _Prepared, steps: Steps) -> Array:
+    """`WalkingDirection.correction` at the steps (zeros when it is off)."""
+    return params.walking_direction.correction(
+        prepared.acc, prepared.attitude, steps.index, steps.mask, prepared.fs, prepared.walk
+    )
+
+
+def _pose_correction_per_sample(params: PdrParams, prepared: _Prepared) -> Array | None:
+    """The pose correction at every sample (that of the last exactly detected step), for `run_smooth`:
+    piecewise constant, so it carries no gradient. None when it is off."""
+    if not params.walking_direction.enabled:
+        return None
+    size = prepared.acc.shape[0]
+    # At most one step per 4 samples: the detector's minimum interval is far longer at any usable rate.
+    steps = params.steps.detect(prepared.acc, fs=prepared.fs, mask=prepared.walk, max_steps=max(size // 4, 1))
+    correction = _pose_correction(params, prepared, steps)
+    ordered = jnp.where(steps.mask, steps.index, size)
+    last = jnp.searchsorted(ordered, jnp.arange(size, dtype=ordered.dtype), side="right") - 1
+    return jnp.where(last >= 0, correction[jnp.clip(last, 0)], 0.0)
+
+
 @eqx.filter_jit
 def _from_steps(params: PdrParams, prepared: _Prepared, steps: Steps, dtype) -> PdrResult:
     """Step lengths, headings, fusion and dead reckoning from the detected steps: one compiled program per
@@ -454,11 +491,15 @@ def _from_steps(params: PdrParams, prepared: _Prepared, steps: Steps, dtype) -> 
         prepared.gyro_at_start,
         prepared.heading0,
     )
+    correction = _pose_correction(params, prepared, steps)
+    if params.walking_direction.enabled:  # static; off, the headings stay exactly the fusion's
+        heading = wrap_angle(heading + correction)
     start = jnp.zeros(2, dtype)
     positions = dead_reckon(lengths, heading, steps.mask, start)
     return PdrResult(
         positions_m=positions,
         heading_rad=heading,
+        pose_correction_rad=correction,
         lengths_m=lengths,
         steps=steps,
         fused=fused,
@@ -511,6 +552,8 @@ def _relaxed_from_prepared(
     filtered, level = detector.signal(recording.acc, prepared.walk, fs)
     candidate = detector.candidates(filtered, level, prepared.walk, fs)
     gyro_heading, mag_heading = _headings(prepared.attitude, prepared.field, params.alignment.declination_rad)
+    correction = _pose_correction_per_sample(params, prepared)
+    pose = jnp.zeros(time.shape, dtype) if correction is None else correction.astype(dtype)
 
     def step(state, inputs):
         (
@@ -526,7 +569,7 @@ def _relaxed_from_prepared(
             position,
             distance,
         ) = state
-        cand, k, a, psi_g, psi_m = inputs
+        cand, k, a, psi_g, psi_m, turn = inputs
         # Step mass within T_th before this sample (hard: whether a step is ≤ T_th ago); a step may
         # take only what is left of a budget of one, so a peak blurred over samples still counts once.
         back = k - lags
@@ -552,7 +595,8 @@ def _relaxed_from_prepared(
             k,
             relaxed=True,
         )
-        position = position + w * length * jnp.stack([jnp.sin(new), jnp.cos(new)])
+        walking = new + turn  # the walking direction: the device heading and the pose correction
+        position = position + w * length * jnp.stack([jnp.sin(walking), jnp.cos(walking)])
         distance = distance + w * length
         state = (
             jnp.concatenate([jnp.reshape(w, (1,)), recent[:-1]]),
@@ -567,7 +611,8 @@ def _relaxed_from_prepared(
             position,
             distance,
         )
-        return state, (position, state[6], w)
+        heading_out = state[6] if correction is None else wrap_angle(state[6] + turn)
+        return state, (position, heading_out, w)
 
     zero = jnp.zeros((), dtype)
     initial = (
@@ -584,7 +629,7 @@ def _relaxed_from_prepared(
         zero,
     )
     final, (positions, heading, step_weight) = jax.lax.scan(
-        step, initial, (candidate, jnp.arange(time.shape[0]), filtered, gyro_heading, mag_heading)
+        step, initial, (candidate, jnp.arange(time.shape[0]), filtered, gyro_heading, mag_heading, pose)
     )
     distance = final[-1]
     return SmoothPdrResult(

@@ -82,6 +82,10 @@ class Scenario(eqx.Module):
         gait: walker kinematics (`Gait`).
         sensors: IMU and magnetometer error levels (`SensorSpec`, default `MPU9250`).
         mount_rpy_rad: mounting misalignment of the sensor on the pelvis, (roll, pitch, heading), rad.
+        pose_changes: ``(K, 2)`` rows ``(time into the walk s, turn rad)``: at each time the sensor turns
+            about its own z axis by that angle (its heading changes by it, clockwise) over
+            ``pose_change_s``, while the walker goes on (a phone turned in the hand); default none.
+        pose_change_s: how long each pose change takes, s.
         calibration_tilt_rad: amplitude of the roll and pitch oscillations while the unit is rotated in the
             air (heading turns freely): π covers the whole sphere of field directions, small values only
             a band around the horizontal circle (0: turning about the vertical only).
@@ -103,6 +107,8 @@ class Scenario(eqx.Module):
     gait: Gait = eqx.field(default_factory=Gait)
     sensors: SensorSpec = MPU9250
     mount_rpy_rad: Float[ArrayLike, "3"] = eqx.field(default_factory=lambda: jnp.array([0.02, -0.03, 0.05]))
+    pose_changes: Float[ArrayLike, "K 2"] = eqx.field(default_factory=lambda: jnp.zeros((0, 2)))
+    pose_change_s: Float[ArrayLike, ""] = 1.0
     calibration_tilt_rad: Float[ArrayLike, ""] = math.pi
     field_intensity_uT: Float[ArrayLike, ""] = CHONGQING_INTENSITY_UT
     field_inclination_rad: Float[ArrayLike, ""] = CHONGQING_INCLINATION_RAD
@@ -168,6 +174,17 @@ def _check_values(scenario: Scenario) -> None:
         value = getattr(scenario, name)
         if not is_traced(value) and float(value) < 0:
             raise ValueError(f"simulate: {name} must be non-negative, got {float(value)}")
+    changes = scenario.pose_changes
+    if not is_traced(changes):
+        shape = jnp.shape(changes)
+        if not (len(shape) == 2 and shape[1] == 2) and not (len(shape) == 1 and shape[0] == 0):
+            raise ValueError(
+                f"simulate: pose_changes must have shape (K, 2), rows (time into the walk s, turn rad), got {shape}"
+            )
+        if not bool(jnp.all(jnp.isfinite(jnp.asarray(changes)))):
+            raise ValueError("simulate: pose_changes must be finite")
+    if not is_traced(scenario.pose_change_s) and not float(scenario.pose_change_s) > 0:
+        raise ValueError(f"simulate: pose_change_s must be positive, got {float(scenario.pose_change_s)}")
     length = scenario.route.length_m
     if not is_traced(length, scenario.gait.step_length_m):
         if float(length) < float(scenario.gait.step_length_m):
@@ -206,6 +223,19 @@ def _calibration_attitude(scenario: Scenario, key: Array, num_samples: int, dt: 
     return geometry.quat_slerp(poses[slot], poses[following], smoothstep(2.0 * local - 1.0))
 
 
+def _with_pose_changes(scenario: Scenario, attitude: Array, dt: float) -> Array:
+    """The walk's sensor attitude turned about the sensor's z axis by ``scenario.pose_changes``."""
+    changes = jnp.reshape(jnp.asarray(scenario.pose_changes, attitude.dtype), (-1, 2))
+    if changes.shape[0] == 0:  # static: the default walk is left exactly as it was
+        return attitude
+    t = jnp.arange(attitude.shape[0], dtype=attitude.dtype) * dt
+    duration = jnp.asarray(scenario.pose_change_s, attitude.dtype)
+    progress = smoothstep((t[:, None] - changes[None, :, 0]) / duration)
+    turn = jnp.sum(progress * changes[None, :, 1], axis=-1)
+    zero = jnp.zeros_like(turn)
+    return geometry.quat_multiply(attitude, geometry.quat_from_euler(zero, zero, turn))
+
+
 def _simulate(scenario: Scenario, key: Array) -> tuple[Recording, Truth]:
     dtype = jnp.zeros(()).dtype
     dt = 1.0 / scenario.fs
@@ -229,6 +259,7 @@ def _simulate(scenario: Scenario, key: Array) -> tuple[Recording, Truth]:
     start = jnp.concatenate([scenario.route.start_m.astype(dtype), jnp.zeros(1, dtype)])
     mount = geometry.quat_from_euler(*jnp.unstack(jnp.asarray(scenario.mount_rpy_rad, dtype)))
     walk_attitude = geometry.quat_multiply(walk_pelvis, jnp.broadcast_to(mount, walk_pelvis.shape))
+    walk_attitude = _with_pose_changes(scenario, walk_attitude, dt)
     rest_attitude = walk_attitude[0]
     u = (jnp.arange(n_trans, dtype=dtype) + 1.0) / max(n_trans, 1)
     trans_attitude = geometry.quat_slerp(cal_attitude[-1], rest_attitude, smoothstep(u))

@@ -43,6 +43,7 @@ from pdrjax.pdr import (
     Power,
     StepDetection,
     StillPhaseVectors,
+    WalkingDirection,
 )
 from pdrjax.pdr.pipeline import PAPER_SCHEMES
 from pdrjax.sim import SENSOR_PRESETS, Scenario, stadium
@@ -107,6 +108,8 @@ class SimConfig:
     drift_std_uT: float = _default(Scenario, "drift_std_uT")
     drift_tau_s: float = _default(Scenario, "drift_tau_s")
     disturbance_scale: float = _default(Scenario, "disturbance_scale")
+    pose_changes: list[list[float]] = field(default_factory=list)
+    pose_change_s: float = _default(Scenario, "pose_change_s")
 
 
 def _ranges_default(name: str):
@@ -211,6 +214,20 @@ class CalibrationConfig:
 
 
 @dataclass
+class WalkingDirectionConfig:
+    """`WalkingDirection` fields: ``enabled`` (the phone preset's pose-change correction of the heading)
+    and its detection settings."""
+
+    enabled: bool = _default(WalkingDirection, "enabled")
+    window_steps: int = _default(WalkingDirection, "window_steps")
+    persist_steps: int = _default(WalkingDirection, "persist_steps")
+    threshold_rad: float = _default(WalkingDirection, "threshold_rad")
+    max_turn_rad: float = _default(WalkingDirection, "max_turn_rad")
+    half_window_s: float = _default(WalkingDirection, "half_window_s")
+    lag_s: float = _default(WalkingDirection, "lag_s")
+
+
+@dataclass
 class PdrConfig:
     """The `PdrParams` tree (see the module docstring)."""
 
@@ -220,6 +237,7 @@ class PdrConfig:
     bias_filter: BiasFilterConfig = field(default_factory=BiasFilterConfig)
     alignment: AlignmentConfig = field(default_factory=AlignmentConfig)
     calibration: CalibrationConfig = field(default_factory=CalibrationConfig)
+    walking_direction: WalkingDirectionConfig = field(default_factory=WalkingDirectionConfig)
 
 
 # --------------------------------------------------------------------------------------- data, study
@@ -375,6 +393,7 @@ def build_params(pdr: PdrConfig, *, default_declination_rad: float = 0.0) -> Pdr
             **alignment,
         ),
         calibration=Calibration(prior=prior),
+        walking_direction=WalkingDirection(**dataclasses.asdict(pdr.walking_direction)),
     )
 
 
@@ -393,6 +412,7 @@ def build_scenario(config: Config) -> Scenario:
     }
     fields["max_steps"] = int(fields["max_steps"])
     fields["calibration_orientations"] = int(fields["calibration_orientations"])
+    fields["pose_changes"] = jnp.reshape(jnp.asarray(fields["pose_changes"], jnp.zeros(()).dtype), (-1, 2))
     return Scenario(
         route=stadium(sim.route.length_m),
         sensors=sensors,

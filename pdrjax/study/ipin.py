@@ -119,7 +119,8 @@ def evaluate_ipin(
     distort_seed: int | None = None,
     progress: bool = True,
 ) -> pd.DataFrame:
-    """One row per log × method (pdrjax's ``schemes`` and ``phone_ahrs``, which walks the same steps)."""
+    """One row per log × method (pdrjax's ``schemes`` and ``phone_ahrs``, which walks the same steps);
+    ``pose_changes`` counts the changes of the walking direction's pose correction (`WalkingDirection`)."""
     rows = []
     for number, path in enumerate(paths):
         recording, reference = load_ipin(path, fs=fs)
@@ -138,6 +139,7 @@ def evaluate_ipin(
         for method, result in results.items():
             mask = np.asarray(result.steps.mask)
             distance = float(np.asarray(result.lengths_m)[mask].sum())
+            correction = np.concatenate([[0.0], np.asarray(result.pose_correction_rad)[mask]])
             estimate = track_at_landmarks(result, recording, reference.landmark_t_s)
             scores = score_landmarks(estimate, reference.landmarks_en_m, distance)
             rows.append(
@@ -146,6 +148,7 @@ def evaluate_ipin(
                     "method": method,
                     "fit_ok": bool(result.fit.ok),
                     "num_steps": int(mask.sum()),
+                    "pose_changes": int(np.count_nonzero(np.diff(correction))),
                     **scores.__dict__,
                 }
             )
@@ -185,7 +188,9 @@ def ipin_eval_task(config: Config, out_dir: Path, *, progress: bool = True) -> T
         )
 
     def summarise(table: pd.DataFrame):
-        per_log = frame_markdown(table[["log", "method", "num_steps", *SCORES]])
+        # Results written before the pose correction existed have no pose_changes column.
+        columns = [c for c in ("log", "method", "num_steps", "pose_changes", *SCORES) if c in table]
+        per_log = frame_markdown(table[columns])
         return _mean_by_method(table), summary_table(table) + "\nper log:\n\n" + per_log
 
     return real_data_output(config, out_dir, compute, summarise)

@@ -1,0 +1,270 @@
+"""The walking direction of a hand-held phone that changes pose: the device heading plus a misalignment
+that the acceleration pattern of the steps measures.
+
+The pipeline's heading is that of the device's forward axis. A phone turned in the hand (portrait to
+landscape, turned round, ...) turns that axis while the walker goes straight on, and a PDR that steps
+along the device heading turns with it. `WalkingDirection` finds such pose changes from the steps:
+
+1. **Forward axis of each step.** Over a window of ``±half_window_s`` around each step, the horizontal
+   specific force in the attitude's navigation frame swings along the walking direction (the body
+   speeds up and slows down once per step, Zijlstra & Hof 1997) more than across it (sway at half the
+   step rate): the principal axis of its 2×2 covariance is the walking axis, its anisotropy
+   ``(λ₁ − λ₂) / (λ₁ + λ₂)`` the confidence. Forward and backward along that axis differ by the phase
+   of the vertical acceleration: the forward acceleration correlates positively with the vertical
+   acceleration ``lag_s`` later (it leads the vertical bounce by about a quarter step; on all eight IPIN
+   2023 development logs and in `pdrjax.sim`'s gait), so the sign of
+   ``Σ a_forward(t) · (a_up(t + lag) − a_up(t − lag))`` picks the direction.
+2. **Misalignment.** ``m_k = wrap(θ_k − ψ_k)``, the forward direction against the device heading of
+   the same attitude: the attitude's own heading error cancels, so ``m`` depends on how the phone is
+   held, not on the gyro's drift or the field. Averaged (weighted by the anisotropy, circularly) over
+   ``window_steps`` steps centred on each step, and referred to its average over the first
+   ``2 · window_steps`` steps of the walk: the walk is taken to start with the phone's forward axis
+   along the walking direction (texting pose), as the rest of the pipeline assumes.
+3. **Pose changes.** The correction ``δ`` starts at 0 and changes only where the averaged misalignment
+   departs from it by more than ``threshold_rad`` on ``persist_steps`` steps in a row (from the first
+   of those steps on). A turn of the walker turns the device and the step axis together and leaves
+   ``m`` alone, so turns do not trigger it (steps whose window turns the device by more than
+   ``max_turn_rad``, a turn on the spot or the pose change itself, are left out of the averages); a walk
+   in one pose keeps ``δ = 0`` and the pipeline's result is the same as without it. Each pose found
+   this way then gets the mean misalignment of all its steps, against that of the first pose (the walk
+   is processed offline, so a pose's correction uses the whole of it).
+
+The walking heading is the fused device heading plus ``δ``. Limits: a pose change smaller than the
+threshold is not seen; one made while the walker also turns sharply is found a few steps late; poses in
+which the phone's forward axis is near vertical (a phone at the ear, in a trouser pocket) have no device
+heading to correct. On the eight IPIN development logs (texting throughout) it finds no pose change
+(``pose_changes`` in the per-log table of ``python experiments/run.py experiment=ipin_eval
+data.path=DIR``), so their scores are unchanged; ``experiment=pose_changes`` measures it on simulated
+walks whose sensor is turned by 90° and back.
+"""
+
+from __future__ import annotations
+
+import math
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, ArrayLike, Bool, Float, Int
+
+from pdrjax import geometry
+from pdrjax._platform import is_traced
+from pdrjax.geometry import angle_diff, wrap_angle
+
+__all__ = ["StepAxes", "WalkingDirection", "step_axes"]
+
+
+class StepAxes(eqx.Module):
+    """Per-step forward direction of the walk in an attitude's navigation frame (`step_axes`).
+
+    Attributes:
+        forward_rad: ``(S,)`` heading of the walking direction, rad (clockwise from the frame's north).
+        anisotropy: ``(S,)`` ``(λ₁ − λ₂) / (λ₁ + λ₂)`` of the horizontal acceleration, in [0, 1]
+            (0: no preferred axis); 0 on padding steps.
+        misalignment_rad: ``(S,)`` ``wrap(forward − device heading)``, rad.
+        turn_rad: ``(S,)`` how far the device heading turns across the window, rad (a walker turning
+            on the spot takes steps that do not show the walking direction).
+    """
+
+    forward_rad: Float[Array, " S"]
+    anisotropy: Float[Array, " S"]
+    misalignment_rad: Float[Array, " S"]
+    turn_rad: Float[Array, " S"]
+
+
+def _window_sums(values: Array, lo: Array, hi: Array) -> Array:
+    """Sums of ``values`` ``(T, C)`` over the sample ranges ``[lo, hi)`` ``(S,)`` (clipped to [0, T])."""
+    csum = jnp.concatenate([jnp.zeros((1, values.shape[1]), values.dtype), jnp.cumsum(values, axis=0)])
+    size = values.shape[0]
+    return csum[jnp.clip(hi, 0, size)] - csum[jnp.clip(lo, 0, size)]
+
+
+def step_axes(
+    acc: Float[ArrayLike, "T 3"],
+    attitude: Float[ArrayLike, "T 4"],
+    step_index: Int[ArrayLike, " S"],
+    step_mask: Bool[ArrayLike, " S"],
+    fs: Float[ArrayLike, ""],
+    valid: Bool[ArrayLike, " T"],
+    *,
+    half_window_s: Float[ArrayLike, ""] = 0.6,
+    lag_s: Float[ArrayLike, ""] = 0.12,
+) -> StepAxes:
+    """The forward direction of each step from the accelerometer (step 1 of the module docstring).
+
+    Args:
+        acc: ``(T, 3)`` specific force, body frame, m/s².
+        attitude: ``(T, 4)`` the attitude ``q_nb`` that levels it (any heading error cancels in the
+            misalignment).
+        step_index, step_mask: the steps' sample indices and which are real (`Steps`).
+        fs: sample rate, Hz.
+        valid: ``(T,)`` samples that may enter the windows (e.g. the walk).
+        half_window_s: half the window around each step, s (default 0.6: about one stride in all).
+        lag_s: the lag of the forward/vertical phase test, s (about a quarter of a step period).
+    """
+    acc, attitude = jnp.asarray(acc), jnp.asarray(attitude)
+    dtype = acc.dtype
+    fs = jnp.asarray(fs, dtype)
+    weight = jnp.asarray(valid).astype(dtype)
+    nav = geometry.quat_rotate(attitude, acc) * weight[:, None]
+    # The horizontal acceleration in the device's levelled frame (forward, right): the device and the
+    # walker turn together, so a turn inside the window does not smear the axis.
+    device = geometry.heading_from_quat(attitude)
+    sin_psi, cos_psi = jnp.sin(device), jnp.cos(device)
+    forward_acc = nav[:, 0] * sin_psi + nav[:, 1] * cos_psi
+    right_acc = nav[:, 0] * cos_psi - nav[:, 1] * sin_psi
+    up = nav[:, 2]
+    size = acc.shape[0]
+    samples = jnp.arange(size)
+    lag = jnp.maximum(jnp.round(lag_s * fs).astype(samples.dtype), 1)
+    ahead = jnp.clip(samples + lag, 0, size - 1)
+    behind = jnp.clip(samples - lag, 0, size - 1)
+    # The change of the vertical acceleration over ±lag (gravity cancels); 0 unless all three are valid.
+    both = weight * weight[ahead] * weight[behind]
+    rise = (up[ahead] - up[behind]) * both
+    columns = jnp.stack(
+        [
+            weight,
+            right_acc,
+            forward_acc,
+            right_acc * right_acc,
+            forward_acc * forward_acc,
+            right_acc * forward_acc,
+            right_acc * rise,
+            forward_acc * rise,
+            rise,
+        ],
+        axis=-1,
+    )
+    index = jnp.asarray(step_index)
+    half = jnp.maximum(jnp.round(half_window_s * fs).astype(index.dtype), 1)
+    n, sr, sf, srr, sff, srf, srise, sfrise, s_rise = jnp.unstack(
+        _window_sums(columns, index - half, index + half), axis=-1
+    )
+    count = jnp.maximum(n, 1.0)
+    mean_r, mean_f = sr / count, sf / count
+    crr, cff, crf = srr / count - mean_r**2, sff / count - mean_f**2, srf / count - mean_r * mean_f
+    spread = cff - crr
+    total = crr + cff
+    # The principal axis, as an angle clockwise from the device's forward axis, mod π.
+    axis = 0.5 * jnp.arctan2(2.0 * crf, spread)
+    strength = jnp.hypot(spread, 2.0 * crf)
+    anisotropy = jnp.where(total > 0, strength / jnp.where(total > 0, total, 1.0), 0.0)
+    # Forward along the axis where the along-axis acceleration leads the vertical one.
+    lead = jnp.sin(axis) * (srise - mean_r * s_rise) + jnp.cos(axis) * (sfrise - mean_f * s_rise)
+    misalignment = wrap_angle(jnp.where(lead < 0, axis + math.pi, axis))
+    mask = jnp.asarray(step_mask) & (n > 2)
+    heading = device[index]
+    return StepAxes(
+        forward_rad=wrap_angle(heading + misalignment),
+        anisotropy=jnp.where(mask, anisotropy, 0.0),
+        misalignment_rad=misalignment,
+        turn_rad=angle_diff(
+            device[jnp.clip(index + half, 0, size - 1)], device[jnp.clip(index - half, 0, size - 1)]
+        ),
+    )
+
+
+class WalkingDirection(eqx.Module):
+    """Pose-change correction of the heading for a hand-held phone (module docstring).
+
+    Attributes:
+        enabled: apply it (static; the paper's waist-mounted preset does not, the phone preset does).
+        window_steps: steps in the centred average of the misalignment (static).
+        persist_steps: consecutive steps the average must depart for a pose change (static).
+        threshold_rad: the departure that counts, rad (default 60°: a phone turned from portrait to
+            landscape turns by 90°).
+        max_turn_rad: steps whose window turns the device by more are left out (default 30°).
+        half_window_s, lag_s: `step_axes`' windows.
+    """
+
+    enabled: bool = eqx.field(static=True, default=False)
+    window_steps: int = eqx.field(static=True, default=8)
+    persist_steps: int = eqx.field(static=True, default=4)
+    threshold_rad: Float[ArrayLike, ""] = math.pi / 3
+    max_turn_rad: Float[ArrayLike, ""] = math.pi / 6
+    half_window_s: Float[ArrayLike, ""] = 0.6
+    lag_s: Float[ArrayLike, ""] = 0.12
+
+    def __check_init__(self):
+        if not isinstance(self.enabled, bool):
+            raise TypeError(f"WalkingDirection: enabled must be a bool, got {self.enabled!r}")
+        for name in ("window_steps", "persist_steps"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"WalkingDirection: {name} must be an integer ≥ 1, got {value!r}")
+        checks = (
+            ("threshold_rad", lambda v: 0 < v < math.pi, "lie in (0, π)"),
+            ("max_turn_rad", lambda v: v > 0, "be positive"),
+            ("half_window_s", lambda v: v > 0, "be positive"),
+            ("lag_s", lambda v: v > 0, "be positive"),
+        )
+        for name, ok, says in checks:
+            value = getattr(self, name)
+            if is_traced(value):
+                continue
+            if not ok(float(np.asarray(value))):
+                raise ValueError(f"WalkingDirection: {name} must {says}, got {float(np.asarray(value))}")
+
+    def correction(
+        self,
+        acc: Float[ArrayLike, "T 3"],
+        attitude: Float[ArrayLike, "T 4"],
+        step_index: Int[ArrayLike, " S"],
+        step_mask: Bool[ArrayLike, " S"],
+        fs: Float[ArrayLike, ""],
+        valid: Bool[ArrayLike, " T"],
+    ) -> Float[Array, " S"]:
+        """``δ`` per step, rad: add it to the device heading for the walking direction (zeros when not
+        ``enabled``). Piecewise constant, so its derivative is zero: it never carries a gradient."""
+        step_mask = jnp.asarray(step_mask)
+        dtype = jnp.asarray(acc).dtype
+        if not self.enabled:
+            return jnp.zeros(step_mask.shape, dtype)
+        axes = step_axes(
+            acc,
+            attitude,
+            step_index,
+            step_mask,
+            fs,
+            valid,
+            half_window_s=self.half_window_s,
+            lag_s=self.lag_s,
+        )
+        axes = jax.tree.map(jax.lax.stop_gradient, axes)
+        weight = jnp.where(jnp.abs(axes.turn_rad) <= self.max_turn_rad, axes.anisotropy, 0.0)
+        phasor = jnp.stack(
+            [weight * jnp.cos(axes.misalignment_rad), weight * jnp.sin(axes.misalignment_rad)], -1
+        )
+        size = step_mask.shape[0]
+        position = jnp.arange(size)
+        half = self.window_steps // 2
+        centred = _window_sums(phasor, position - half, position - half + self.window_steps)
+        averaged = jnp.arctan2(centred[:, 1], centred[:, 0])
+        first = jnp.cumsum(step_mask.astype(jnp.int32)) <= 2 * self.window_steps
+        start = jnp.sum(jnp.where((first & step_mask)[:, None], phasor, 0.0), axis=0)
+        relative = angle_diff(averaged, jnp.arctan2(start[1], start[0]))
+        usable = step_mask & (jnp.hypot(centred[:, 0], centred[:, 1]) > 0)
+        # Look ahead over the next persist_steps averages (padding never confirms a change).
+        ahead = position[:, None] + jnp.arange(self.persist_steps)[None, :]
+        inside = ahead < size
+        ahead = jnp.clip(ahead, 0, size - 1)
+        upcoming, upcoming_ok = relative[ahead], usable[ahead] & inside
+
+        def decide(delta, inputs):
+            values, ok = inputs
+            departs = jnp.all(ok & (jnp.abs(angle_diff(values, delta)) > self.threshold_rad))
+            delta = jnp.where(departs, values[-1], delta)
+            return delta, delta
+
+        _, coarse = jax.lax.scan(decide, jnp.zeros((), dtype), (upcoming, upcoming_ok))
+        # Each pose's correction from all of its steps (the walk is offline): the segment's mean
+        # misalignment against the first segment's, instead of the one average that confirmed it.
+        changed = jnp.concatenate([jnp.zeros(1, bool), coarse[1:] != coarse[:-1]])
+        segment = jnp.cumsum(changed.astype(jnp.int32))
+        totals = jax.ops.segment_sum(phasor, segment, num_segments=size)
+        mean = jnp.arctan2(totals[:, 1], totals[:, 0])
+        own = totals[segment]
+        refined = jnp.where(jnp.hypot(own[:, 0], own[:, 1]) > 0, angle_diff(mean[segment], mean[0]), coarse)
+        return jnp.where(step_mask, jnp.where(segment == 0, 0.0, refined), 0.0)

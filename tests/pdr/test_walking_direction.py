@@ -1,0 +1,148 @@
+"""The walking direction of a phone that changes pose (`pdrjax.pdr.WalkingDirection`)."""
+
+import math
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from _motion import short_session
+
+from pdrjax import geometry
+from pdrjax.pdr import PdrParams, WalkingDirection, run, run_smooth, step_axes
+from pdrjax.pdr.pipeline import _detect, _prepare
+from pdrjax.sim import simulate
+
+ON = PdrParams(walking_direction=WalkingDirection(enabled=True))
+
+
+def _session(changes=(), seed=0):
+    scenario = short_session()
+    if changes:
+        scenario = eqx.tree_at(lambda s: s.pose_changes, scenario, jnp.asarray(changes, jnp.float32))
+    return simulate(scenario, key=jax.random.PRNGKey(seed))
+
+
+def _axes(recording, params=ON):
+    prepared = _prepare(recording, params, ("gyro_only",), 4096)["gyro_only"]
+    steps = _detect(recording, params, 1024)
+    return step_axes(
+        recording.acc, prepared.attitude, steps.index, steps.mask, recording.fs, prepared.walk
+    ), steps
+
+
+def _end_error_m(recording, truth, result):
+    """Distance between the dead-reckoned and the true end point (both from the walk's start)."""
+    walk = np.asarray(recording.walk)
+    first, last = np.argmax(walk), len(walk) - 1 - np.argmax(walk[::-1])
+    true_end = np.asarray(truth.position_m[last, :2] - truth.position_m[first, :2])
+    end = np.asarray(result.positions_m[int(result.steps.num_steps) - 1])
+    return float(np.linalg.norm(end - true_end))
+
+
+def test_the_steps_acceleration_axis_points_along_the_walk():
+    recording, truth = _session()
+    axes, steps = _axes(recording)
+    mask = np.asarray(steps.mask)
+    # The true walking direction at each step, from the walked positions either side of it.
+    index = np.asarray(steps.index)[mask]
+    ahead = np.asarray(truth.position_m)[np.minimum(index + 50, len(recording.t) - 1), :2]
+    behind = np.asarray(truth.position_m)[index - 50, :2]
+    walking = np.arctan2(ahead[:, 0] - behind[:, 0], ahead[:, 1] - behind[:, 1])
+    error = np.asarray(geometry.angle_diff(np.asarray(axes.forward_rad)[mask], walking))
+    # Forward, not backward: the phase of the vertical acceleration resolves the axis's 180° ambiguity.
+    assert np.mean(np.abs(error) < math.radians(20)) > 0.9
+    assert np.all(np.asarray(axes.anisotropy)[mask] >= 0) and np.all(np.asarray(axes.anisotropy)[~mask] == 0)
+    # Against the device heading: the mounting's 0.05 rad yaw and the pelvis's own oscillation.
+    assert abs(float(np.median(np.asarray(axes.misalignment_rad)[mask]))) < math.radians(8)
+
+
+def test_a_walk_in_one_pose_is_left_exactly_as_it_was():
+    recording, _ = _session()
+    on, off = run(recording, ON, "initial"), run(recording, PdrParams(), "initial")
+    assert np.all(np.asarray(on.pose_correction_rad) == 0)
+    np.testing.assert_array_equal(np.asarray(on.positions_m), np.asarray(off.positions_m))
+    np.testing.assert_array_equal(np.asarray(on.heading_rad), np.asarray(off.heading_rad))
+
+
+@pytest.mark.parametrize("turn", [math.pi / 2, -math.pi / 2, math.pi])
+def test_a_phone_turned_in_the_hand_keeps_the_walking_direction(turn):
+    recording, truth = _session([[30.0, turn]])
+    on, off = run(recording, ON, "initial"), run(recording, PdrParams(), "initial")
+    correction = np.asarray(on.pose_correction_rad)[np.asarray(on.steps.mask)]
+    times = np.asarray(on.steps.times)[np.asarray(on.steps.mask)] - float(
+        recording.t[np.argmax(np.asarray(recording.walk))]
+    )
+    # Zero before the change, −turn (within 10°) from a few steps after it to the end.
+    assert np.all(correction[times < 25.0] == 0)
+    after = np.asarray(geometry.angle_diff(correction[times > 36.0], -turn))
+    assert np.all(np.abs(after) < math.radians(10))
+    assert len(np.unique(correction)) == 2  # one change, detected once
+    # Without the correction the rest of the walk goes off at the turned angle.
+    assert _end_error_m(recording, truth, on) < 0.25 * _end_error_m(recording, truth, off)
+
+
+def test_two_pose_changes_and_the_relaxed_pipeline_agree_with_the_exact_one():
+    recording, _ = _session([[15.0, -math.pi / 2], [40.0, math.pi / 2]])
+    exact = run(recording, ON, "initial")
+    correction = np.asarray(exact.pose_correction_rad)[np.asarray(exact.steps.mask)]
+    changes = np.flatnonzero(np.diff(correction))
+    assert len(changes) == 2  # turned, then turned back
+    between, after = correction[changes[0] + 1], correction[changes[1] + 1]
+    assert abs(between - math.pi / 2) < math.radians(10) and abs(after) < math.radians(10)
+    smooth = run_smooth(recording, ON.hardened(), "initial")
+    np.testing.assert_allclose(
+        np.asarray(smooth.positions_m[-1]),
+        np.asarray(exact.positions_m[int(exact.steps.num_steps) - 1]),
+        atol=1e-3,
+    )
+    # The correction is piecewise constant: it adds nothing to a gradient, and nothing non-finite.
+    grad = jax.grad(
+        lambda tau: (
+            run_smooth(recording, eqx.tree_at(lambda p: p.length.tau, ON, tau), "initial").closed_loop_percent
+        )
+    )(jnp.asarray(0.48, recording.acc.dtype))
+    assert np.isfinite(float(grad))
+
+
+def test_a_turn_smaller_than_the_threshold_is_not_a_pose_change():
+    recording, _ = _session([[30.0, math.radians(40)]])
+    assert np.all(np.asarray(run(recording, ON, "initial").pose_correction_rad) == 0)
+
+
+def test_it_runs_under_vmap_over_walks():
+    sessions = [_session([[30.0, math.pi / 2]], seed=s)[0] for s in (0, 1)]
+    batch = jax.tree.map(lambda *x: jnp.stack(x), *sessions)
+    batched = jax.vmap(lambda r: run(r, ON, "gyro_only").pose_correction_rad)(batch)
+    for row, recording in zip(np.asarray(batched), sessions, strict=True):
+        np.testing.assert_allclose(
+            row, np.asarray(run(recording, ON, "gyro_only").pose_correction_rad), atol=1e-5
+        )
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "message"),
+    [
+        ("window_steps", 0, "window_steps must be an integer ≥ 1"),
+        ("persist_steps", 2.5, "persist_steps must be an integer ≥ 1"),
+        ("threshold_rad", 4.0, r"threshold_rad must lie in \(0, π\)"),
+        ("max_turn_rad", -1.0, "max_turn_rad must be positive"),
+        ("half_window_s", 0.0, "half_window_s must be positive"),
+        ("lag_s", -0.1, "lag_s must be positive"),
+    ],
+)
+def test_bad_settings_are_named(field, value, message):
+    with pytest.raises(ValueError, match=message):
+        WalkingDirection(**{field: value})
+    with pytest.raises(TypeError, match="enabled must be a bool"):
+        WalkingDirection(enabled=1)
+
+
+def test_the_simulator_checks_pose_changes():
+    scenario = eqx.tree_at(lambda s: s.pose_changes, short_session(), jnp.zeros((2, 3)))
+    with pytest.raises(ValueError, match=r"pose_changes must have shape \(K, 2\)"):
+        simulate(scenario, key=jax.random.PRNGKey(0))
+    scenario = eqx.tree_at(lambda s: s.pose_change_s, short_session(), 0.0)
+    with pytest.raises(ValueError, match="pose_change_s must be positive"):
+        simulate(scenario, key=jax.random.PRNGKey(0))
