@@ -335,27 +335,36 @@ def _coverage(directions: Array, valid: Array) -> Array:
 
     A direction falls on the cube face of its largest component; the two other components, divided by
     it, map through ``(4/π) atan`` to face coordinates in [−1, 1], split 4 × 4 (cells of nearly equal
-    area, within a factor 1.3). Distinct cells are counted after a sort, which stays cheap under vmap.
+    area, within a factor 1.3): the splits at ±½ are ``atan(r) = ±π/8``, so the cell is found by
+    comparing ``r`` with ``tan(π/8)``, without an arctangent. The cells seen are OR-ed into three 32-bit
+    words and counted, which stays elementwise under vmap (a sort of the cells costs ten times more).
     """
-    magnitude = jnp.abs(directions)
-    axis = jnp.argmax(magnitude, axis=-1)
-    major = jnp.take_along_axis(directions, axis[:, None], axis=-1)[:, 0]
-    safe_major = jnp.where(major == 0, 1.0, major)
-    others = jnp.stack(
-        [
-            jnp.where(axis == 0, directions[:, 1], directions[:, 0]),
-            jnp.where(axis == 2, directions[:, 1], directions[:, 2]),
-        ],
-        axis=-1,
-    )
-    face_xy = (4.0 / math.pi) * jnp.arctan(others / jnp.abs(safe_major)[:, None])
-    grid = jnp.clip(jnp.floor((face_xy + 1.0) * 2.0), 0, 3).astype(jnp.int32)
-    face = 2 * axis.astype(jnp.int32) + (major < 0).astype(jnp.int32)
-    cell = jnp.where(valid, face * 16 + grid[:, 0] * 4 + grid[:, 1], _COVERAGE_CELLS)
-    ordered = jnp.sort(cell)
-    first_of_kind = jnp.concatenate([jnp.ones(1, bool), ordered[1:] != ordered[:-1]])
-    distinct = jnp.sum((first_of_kind & (ordered < _COVERAGE_CELLS)).astype(jnp.int32))
-    return distinct.astype(directions.dtype) / _COVERAGE_CELLS
+    x, y, z = directions[:, 0], directions[:, 1], directions[:, 2]
+    ax, ay, az = jnp.abs(x), jnp.abs(y), jnp.abs(z)
+    is_x = (ax >= ay) & (ax >= az)  # ties go to the first axis, like argmax
+    is_y = ~is_x & (ay >= az)
+    axis = jnp.where(is_x, 0, jnp.where(is_y, 1, 2)).astype(jnp.int32)
+    major = jnp.where(is_x, x, jnp.where(is_y, y, z))
+    scale = jnp.abs(jnp.where(major == 0, 1.0, major))
+    split = math.tan(math.pi / 8) * scale
+
+    def quarter(other):
+        return (
+            (other >= -split).astype(jnp.int32)
+            + (other >= 0).astype(jnp.int32)
+            + (other >= split).astype(jnp.int32)
+        )
+
+    face = 2 * axis + (major < 0).astype(jnp.int32)
+    cell = face * 16 + quarter(jnp.where(is_x, y, x)) * 4 + quarter(jnp.where(is_x | is_y, z, y))
+    count = jnp.zeros((), jnp.int32)
+    for word in range(_COVERAGE_CELLS // 32):
+        offset = (cell - 32 * word).astype(jnp.uint32)
+        inside = valid & (cell >= 32 * word) & (cell < 32 * (word + 1))
+        bits = jnp.where(inside, jnp.left_shift(jnp.uint32(1), offset), jnp.uint32(0))
+        seen = jax.lax.reduce(bits, jnp.uint32(0), jax.lax.bitwise_or, (0,))
+        count = count + jax.lax.population_count(seen).astype(jnp.int32)
+    return count.astype(directions.dtype) / _COVERAGE_CELLS
 
 
 def _variance_inflation(residuals: Array, valid: Array) -> Array:
