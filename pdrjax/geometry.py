@@ -98,6 +98,19 @@ def _safe_atan2(y: Array, x: Array) -> Array:
     return jnp.where(zero, 0.0, jnp.arctan2(y, jnp.where(zero, 1.0, x)))
 
 
+def _last_axis(*components: Array) -> Array:
+    """``concatenate(components, axis=-1)`` of ``(..., 1)`` components, as a select over the last axis.
+
+    Same values; XLA:CPU (jaxlib 0.10) compiles a minor-axis concatenate into a slow loop (4–5× the time
+    of the arithmetic around it on ``(2e6, 3)`` arrays), a select over an iota into one vectorised pass.
+    """
+    out = components[-1]
+    lane = jnp.arange(len(components)).reshape((1,) * (out.ndim - 1) + (len(components),))
+    for index in range(len(components) - 2, -1, -1):
+        out = jnp.where(lane == index, components[index], out)
+    return out
+
+
 def _canonical(q: Array) -> Array:
     return jnp.where(q[..., :1] < 0, -q, q)
 
@@ -116,11 +129,15 @@ def quat_multiply(p: Float[ArrayLike, "... 4"], q: Float[ArrayLike, "... 4"]) ->
         p ⊗ q, shape (broadcast batch, 4). For rotations, ``R(p ⊗ q) = R(p) R(q)``.
     """
     p, q = _broadcast_batch(_float(p), _float(q), 1, 1)
-    pw, pu = p[..., :1], p[..., 1:]
-    qw, qu = q[..., :1], q[..., 1:]
-    w = pw * qw - jnp.sum(pu * qu, axis=-1, keepdims=True)
-    u = pw * qu + qw * pu + jnp.cross(pu, qu)
-    return jnp.concatenate([w, u], axis=-1)
+    pw, px, py, pz = (p[..., i : i + 1] for i in range(4))
+    qw, qx, qy, qz = (q[..., i : i + 1] for i in range(4))
+    # w = pw qw − pu·qu, u = pw qu + qw pu + pu × qu, written on components.
+    return _last_axis(
+        pw * qw - (px * qx + py * qy + pz * qz),
+        pw * qx + qw * px + (py * qz - pz * qy),
+        pw * qy + qw * py + (pz * qx - px * qz),
+        pw * qz + qw * pz + (px * qy - py * qx),
+    )
 
 
 def quat_conjugate(q: Float[ArrayLike, "... 4"]) -> Float[Array, "... 4"]:
@@ -133,7 +150,8 @@ def quat_conjugate(q: Float[ArrayLike, "... 4"]) -> Float[Array, "... 4"]:
         q*, shape (..., 4).
     """
     q = _float(q)
-    return jnp.concatenate([q[..., :1], -q[..., 1:]], axis=-1)
+    sign = jnp.where(jnp.arange(4) == 0, 1.0, -1.0).astype(q.dtype)
+    return q * sign.reshape((1,) * (q.ndim - 1) + (4,))
 
 
 def quat_normalize(q: Float[ArrayLike, "... 4"]) -> Float[Array, "... 4"]:
@@ -166,10 +184,13 @@ def quat_rotate(q: Float[ArrayLike, "... 4"], v: Float[ArrayLike, "... 3"]) -> F
         The same vector(s) in the navigation frame (same unit), shape (broadcast batch, 3).
     """
     q, v = _broadcast_batch(_float(q), _float(v), 1, 1)
-    w, u = q[..., :1], q[..., 1:]
-    # Expanded sandwich product for unit q: v + 2w (u × v) + 2u × (u × v).
-    t = 2.0 * jnp.cross(u, v)
-    return v + w * t + jnp.cross(u, t)
+    w, x, y, z = (q[..., i : i + 1] for i in range(4))
+    vx, vy, vz = (v[..., i : i + 1] for i in range(3))
+    # Expanded sandwich product for unit q: v + w t + u × t with t = 2 u × v, on components.
+    tx, ty, tz = 2.0 * (y * vz - z * vy), 2.0 * (z * vx - x * vz), 2.0 * (x * vy - y * vx)
+    return _last_axis(
+        vx + w * tx + (y * tz - z * ty), vy + w * ty + (z * tx - x * tz), vz + w * tz + (x * ty - y * tx)
+    )
 
 
 def quat_to_matrix(q: Float[ArrayLike, "... 4"]) -> Float[Array, "... 3 3"]:
