@@ -14,6 +14,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import jax.random as jr
+import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
 from pdrjax import geometry
@@ -175,13 +176,13 @@ def _check_values(scenario: Scenario) -> None:
         if not is_traced(value) and float(value) < 0:
             raise ValueError(f"simulate: {name} must be non-negative, got {float(value)}")
     changes = scenario.pose_changes
-    if not is_traced(changes):
-        shape = jnp.shape(changes)
+    if not is_traced(changes):  # numpy, not jnp: under jit even a constant's jnp result is traced
+        shape = np.shape(changes)
         if not (len(shape) == 2 and shape[1] == 2) and not (len(shape) == 1 and shape[0] == 0):
             raise ValueError(
                 f"simulate: pose_changes must have shape (K, 2), rows (time into the walk s, turn rad), got {shape}"
             )
-        if not bool(jnp.all(jnp.isfinite(jnp.asarray(changes)))):
+        if not np.all(np.isfinite(np.asarray(changes))):
             raise ValueError("simulate: pose_changes must be finite")
     if not is_traced(scenario.pose_change_s) and not float(scenario.pose_change_s) > 0:
         raise ValueError(f"simulate: pose_change_s must be positive, got {float(scenario.pose_change_s)}")

@@ -146,3 +146,11 @@ def test_the_simulator_checks_pose_changes():
     scenario = eqx.tree_at(lambda s: s.pose_change_s, short_session(), 0.0)
     with pytest.raises(ValueError, match="pose_change_s must be positive"):
         simulate(scenario, key=jax.random.PRNGKey(0))
+
+
+def test_a_scenario_with_pose_changes_simulates_under_jit_and_vmap():
+    scenario = eqx.tree_at(lambda s: s.pose_changes, short_session(), jnp.asarray([[30.0, math.pi / 2]]))
+    keys = jax.random.split(jax.random.PRNGKey(0), 2)
+    batch, _ = jax.jit(jax.vmap(lambda key: simulate(scenario, key=key)))(keys)
+    single, _ = simulate(scenario, key=keys[1])
+    np.testing.assert_allclose(np.asarray(batch.gyr[1]), np.asarray(single.gyr), atol=1e-5)
