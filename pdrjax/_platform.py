@@ -130,6 +130,24 @@ def avoid_lapack_pool_deadlock() -> str | None:
     return f"PJRT_NPROC={os.environ['PJRT_NPROC']}"
 
 
+def stack_last(*components):
+    """``jnp.stack(components, axis=-1)`` for a few equally shaped arrays, as a select over the new axis.
+
+    Same values. XLA:CPU (jaxlib 0.10) compiles a concatenate along a small last axis into a slow loop:
+    nine ``(1000, 1000)`` products took 9 ms to compute and 40–45 ms more to stack; a select over an iota
+    builds the same array in one vectorised pass. For vector components (quaternions, the columns of a
+    tall Jacobian), not for stacking long arrays.
+    """
+    import jax.numpy as jnp
+
+    columns = [jnp.expand_dims(c, -1) for c in jnp.broadcast_arrays(*components)]
+    out = columns[-1]
+    lane = jnp.arange(len(columns)).reshape((1,) * (out.ndim - 1) + (len(columns),))
+    for index in range(len(columns) - 2, -1, -1):
+        out = jnp.where(lane == index, columns[index], out)
+    return out
+
+
 def carried_scan(step, init, xs, *, unroll: int = 1):
     """``jax.lax.scan(step, init, xs)`` with each step's input handed over in the loop carry.
 

@@ -36,6 +36,8 @@ import jax.numpy as jnp
 import jax.random as jr
 from jaxtyping import Array, ArrayLike, Float, PRNGKeyArray
 
+from pdrjax._platform import stack_last
+
 __all__ = [
     "angle_diff",
     "circular_mean",
@@ -98,19 +100,6 @@ def _safe_atan2(y: Array, x: Array) -> Array:
     return jnp.where(zero, 0.0, jnp.arctan2(y, jnp.where(zero, 1.0, x)))
 
 
-def _last_axis(*components: Array) -> Array:
-    """``concatenate(components, axis=-1)`` of ``(..., 1)`` components, as a select over the last axis.
-
-    Same values; XLA:CPU (jaxlib 0.10) compiles a minor-axis concatenate into a slow loop (4–5× the time
-    of the arithmetic around it on ``(2e6, 3)`` arrays), a select over an iota into one vectorised pass.
-    """
-    out = components[-1]
-    lane = jnp.arange(len(components)).reshape((1,) * (out.ndim - 1) + (len(components),))
-    for index in range(len(components) - 2, -1, -1):
-        out = jnp.where(lane == index, components[index], out)
-    return out
-
-
 def _canonical(q: Array) -> Array:
     return jnp.where(q[..., :1] < 0, -q, q)
 
@@ -129,10 +118,11 @@ def quat_multiply(p: Float[ArrayLike, "... 4"], q: Float[ArrayLike, "... 4"]) ->
         p ⊗ q, shape (broadcast batch, 4). For rotations, ``R(p ⊗ q) = R(p) R(q)``.
     """
     p, q = _broadcast_batch(_float(p), _float(q), 1, 1)
-    pw, px, py, pz = (p[..., i : i + 1] for i in range(4))
-    qw, qx, qy, qz = (q[..., i : i + 1] for i in range(4))
-    # w = pw qw − pu·qu, u = pw qu + qw pu + pu × qu, written on components.
-    return _last_axis(
+    pw, px, py, pz = (p[..., i] for i in range(4))
+    qw, qx, qy, qz = (q[..., i] for i in range(4))
+    # w = pw qw − pu·qu, u = pw qu + qw pu + pu × qu, written on components (and assembled without a
+    # minor-axis concatenate, which XLA:CPU compiles into a slow loop: `stack_last`).
+    return stack_last(
         pw * qw - (px * qx + py * qy + pz * qz),
         pw * qx + qw * px + (py * qz - pz * qy),
         pw * qy + qw * py + (pz * qx - px * qz),
@@ -184,11 +174,11 @@ def quat_rotate(q: Float[ArrayLike, "... 4"], v: Float[ArrayLike, "... 3"]) -> F
         The same vector(s) in the navigation frame (same unit), shape (broadcast batch, 3).
     """
     q, v = _broadcast_batch(_float(q), _float(v), 1, 1)
-    w, x, y, z = (q[..., i : i + 1] for i in range(4))
-    vx, vy, vz = (v[..., i : i + 1] for i in range(3))
+    w, x, y, z = (q[..., i] for i in range(4))
+    vx, vy, vz = (v[..., i] for i in range(3))
     # Expanded sandwich product for unit q: v + w t + u × t with t = 2 u × v, on components.
     tx, ty, tz = 2.0 * (y * vz - z * vy), 2.0 * (z * vx - x * vz), 2.0 * (x * vy - y * vx)
-    return _last_axis(
+    return stack_last(
         vx + w * tx + (y * tz - z * ty), vy + w * ty + (z * tx - x * tz), vz + w * tz + (x * ty - y * tx)
     )
 

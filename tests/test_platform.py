@@ -92,3 +92,25 @@ def test_carried_scan_equals_lax_scan_with_gradients_and_vmap():
 def test_carried_scan_of_an_empty_sequence():
     final, outputs = _platform.carried_scan(lambda c, x: (c + x, 2 * x), jnp.zeros(()), jnp.zeros(0))
     assert float(final) == 0.0 and outputs.shape == (0,)
+
+
+def test_stack_last_is_jnp_stack_on_the_last_axis_with_gradients_and_vmap():
+    from pdrjax._platform import stack_last
+
+    rng = np.random.default_rng(0)
+    parts = [jnp.asarray(rng.normal(size=(5, 7))) for _ in range(3)]
+    np.testing.assert_array_equal(np.asarray(stack_last(*parts)), np.asarray(jnp.stack(parts, axis=-1)))
+    # Scalars and broadcasting components, as jnp.stack after broadcasting them.
+    assert stack_last(jnp.ones(()), jnp.zeros(())).shape == (2,)
+    np.testing.assert_array_equal(
+        np.asarray(stack_last(parts[0], jnp.ones(()))), np.stack([np.asarray(parts[0]), np.ones((5, 7))], -1)
+    )
+
+    def weighted(a, b, c):
+        return jnp.sum(stack_last(a, b, c) * jnp.arange(1.0, 4.0)[None, None, :])
+
+    grads = jax.grad(weighted, argnums=(0, 1, 2))(*parts)
+    for grad, expected in zip(grads, (1.0, 2.0, 3.0), strict=True):
+        np.testing.assert_array_equal(np.asarray(grad), expected)
+    batched = jax.vmap(lambda a, b: stack_last(a, b))(parts[0], parts[1])
+    np.testing.assert_array_equal(np.asarray(batched), np.asarray(jnp.stack(parts[:2], -1)))

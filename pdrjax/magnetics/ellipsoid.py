@@ -31,7 +31,7 @@ import numpy as np
 import optimistix as optx
 from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
-from pdrjax._platform import is_traced
+from pdrjax._platform import is_traced, stack_last
 from pdrjax.filters.linalg import pack_symmetric3, unpack_symmetric3
 from pdrjax.magnetics.sphere import fit_sphere_core
 from pdrjax.params import number, require
@@ -227,7 +227,7 @@ def _radial_columns(params: Array, u: Array, weights: Array):
 def _radial_jacobian(params: Array, u: Array, weights: Array) -> Array:
     """Analytic Jacobian ``(T, 9)`` of the weighted radial residual (`_radial_columns`)."""
     columns, _ = _radial_columns(params, u, weights)
-    return jnp.stack(columns, axis=-1)
+    return stack_last(*columns)
 
 
 @jax.custom_jvp
@@ -289,7 +289,7 @@ def _algebraic_start(u: Array, weights: Array) -> Array:
     not an ellipsoid, so the result is always finite.
     """
     x, y, z = u[:, 0], u[:, 1], u[:, 2]
-    design = jnp.stack([x * x, y * y, z * z, 2 * x * y, 2 * x * z, 2 * y * z, 2 * x, 2 * y, 2 * z], axis=-1)
+    design = stack_last(x * x, y * y, z * z, 2 * x * y, 2 * x * z, 2 * y * z, 2 * x, 2 * y, 2 * z)
     gram = (design * weights[:, None]).T @ design
     eps = jnp.finfo(u.dtype).eps
     # A relative jitter keeps degenerate (planar) sample sets finite; those are flagged elsewhere.
