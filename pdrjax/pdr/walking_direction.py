@@ -45,12 +45,11 @@ import math
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import numpy as np
 from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
 from pdrjax import geometry
-from pdrjax._platform import is_traced
 from pdrjax.geometry import angle_diff, wrap_angle
+from pdrjax.params import number, require
 
 __all__ = ["StepAxes", "WalkingDirection", "step_axes"]
 
@@ -182,10 +181,10 @@ class WalkingDirection(eqx.Module):
     enabled: bool = eqx.field(static=True, default=False)
     window_steps: int = eqx.field(static=True, default=8)
     persist_steps: int = eqx.field(static=True, default=4)
-    threshold_rad: Float[ArrayLike, ""] = math.pi / 3
-    max_turn_rad: Float[ArrayLike, ""] = math.pi / 6
-    half_window_s: Float[ArrayLike, ""] = 0.6
-    lag_s: Float[ArrayLike, ""] = 0.12
+    threshold_rad: Float[Array, ""] = number(math.pi / 3)
+    max_turn_rad: Float[Array, ""] = number(math.pi / 6)
+    half_window_s: Float[Array, ""] = number(0.6)
+    lag_s: Float[Array, ""] = number(0.12)
 
     def __check_init__(self):
         if not isinstance(self.enabled, bool):
@@ -194,18 +193,9 @@ class WalkingDirection(eqx.Module):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"WalkingDirection: {name} must be an integer ≥ 1, got {value!r}")
-        checks = (
-            ("threshold_rad", lambda v: 0 < v < math.pi, "lie in (0, π)"),
-            ("max_turn_rad", lambda v: v > 0, "be positive"),
-            ("half_window_s", lambda v: v > 0, "be positive"),
-            ("lag_s", lambda v: v > 0, "be positive"),
-        )
-        for name, ok, says in checks:
-            value = getattr(self, name)
-            if is_traced(value):
-                continue
-            if not ok(float(np.asarray(value))):
-                raise ValueError(f"WalkingDirection: {name} must {says}, got {float(np.asarray(value))}")
+        require(self, "threshold_rad", lambda v: (v > 0) & (v < math.pi), "in (0, π) rad")
+        for name in ("max_turn_rad", "half_window_s", "lag_s"):
+            require(self, name, lambda v: v > 0, "positive")
 
     def correction(
         self,

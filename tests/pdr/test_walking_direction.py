@@ -126,7 +126,7 @@ def test_it_runs_under_vmap_over_walks():
     [
         ("window_steps", 0, "window_steps must be an integer ≥ 1"),
         ("persist_steps", 2.5, "persist_steps must be an integer ≥ 1"),
-        ("threshold_rad", 4.0, r"threshold_rad must lie in \(0, π\)"),
+        ("threshold_rad", 4.0, r"threshold_rad must be in \(0, π\) rad"),
         ("max_turn_rad", -1.0, "max_turn_rad must be positive"),
         ("half_window_s", 0.0, "half_window_s must be positive"),
         ("lag_s", -0.1, "lag_s must be positive"),
