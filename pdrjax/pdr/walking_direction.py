@@ -48,6 +48,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
 from pdrjax import geometry
+from pdrjax._platform import stack_last
 from pdrjax.geometry import angle_diff, wrap_angle
 from pdrjax.params import number, require
 
@@ -122,19 +123,16 @@ def step_axes(
     # The change of the vertical acceleration over ±lag (gravity cancels); 0 unless all three are valid.
     both = weight * weight[ahead] * weight[behind]
     rise = (up[ahead] - up[behind]) * both
-    columns = jnp.stack(
-        [
-            weight,
-            right_acc,
-            forward_acc,
-            right_acc * right_acc,
-            forward_acc * forward_acc,
-            right_acc * forward_acc,
-            right_acc * rise,
-            forward_acc * rise,
-            rise,
-        ],
-        axis=-1,
+    columns = stack_last(
+        weight,
+        right_acc,
+        forward_acc,
+        right_acc * right_acc,
+        forward_acc * forward_acc,
+        right_acc * forward_acc,
+        right_acc * rise,
+        forward_acc * rise,
+        rise,
     )
     index = jnp.asarray(step_index)
     half = jnp.maximum(jnp.round(half_window_s * fs).astype(index.dtype), 1)
@@ -224,9 +222,7 @@ class WalkingDirection(eqx.Module):
         )
         axes = jax.tree.map(jax.lax.stop_gradient, axes)
         weight = jnp.where(jnp.abs(axes.turn_rad) <= self.max_turn_rad, axes.anisotropy, 0.0)
-        phasor = jnp.stack(
-            [weight * jnp.cos(axes.misalignment_rad), weight * jnp.sin(axes.misalignment_rad)], -1
-        )
+        phasor = stack_last(weight * jnp.cos(axes.misalignment_rad), weight * jnp.sin(axes.misalignment_rad))
         size = step_mask.shape[0]
         position = jnp.arange(size)
         half = self.window_steps // 2

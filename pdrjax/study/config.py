@@ -412,7 +412,7 @@ def build_scenario(config: Config) -> Scenario:
     }
     fields["max_steps"] = int(fields["max_steps"])
     fields["calibration_orientations"] = int(fields["calibration_orientations"])
-    fields["pose_changes"] = jnp.reshape(jnp.asarray(fields["pose_changes"], jnp.zeros(()).dtype), (-1, 2))
+    fields["pose_changes"] = jnp.asarray(fields["pose_changes"], jnp.zeros(()).dtype)  # [] is no change
     return Scenario(
         route=stadium(sim.route.length_m),
         sensors=sensors,
