@@ -27,6 +27,7 @@ import math
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import lineax as lx
 import numpy as np
 import optimistix as optx
 from jaxtyping import Array, ArrayLike, Bool, Float, Int
@@ -449,7 +450,10 @@ def _fit_core(
     u = centred / scale
 
     # Refine the algebraic start by Levenberg-Marquardt on the radial residual (and the prior's rows).
-    solver = optx.LevenbergMarquardt(rtol=rtol, atol=atol)
+    # The damped step solved by its normal equations (JᵀJ + λI, 9×9, Cholesky) rather than a QR of the
+    # (T + 9)×9 augmented Jacobian: the residuals are centred and scaled, so squaring the condition
+    # number costs nothing measurable, and the batched QR of tall operators was most of the fit's time.
+    solver = optx.LevenbergMarquardt(rtol=rtol, atol=atol, linear_solver=lx.Normal(lx.Cholesky()))
     start = _algebraic_start(u, weights)
     if prior is None:
         args = (u, weights)
