@@ -406,7 +406,8 @@ def run(
     """
     params = preset_params(recording) if params is None else params
     prepared = _prepare(recording, params, (scheme,), max_calibration_samples, fit)[scheme]
-    return _from_steps(params, prepared, _detect(recording, params, max_steps), recording.acc.dtype)
+    steps = _detect(recording, params, max_steps)
+    return _from_steps(params, prepared, steps, params.length(steps), recording.acc.dtype)
 
 
 def run_schemes(
@@ -423,12 +424,13 @@ def run_schemes(
     unknown = [s for s in schemes if s not in SCHEMES]
     if unknown:
         raise ValueError(f"run_schemes: schemes must be among {SCHEMES}, got {unknown}")
-    # The calibration fit, the steps and (where only the initial heading differs) the attitude do not
-    # depend on the scheme: computed once for all of them.
+    # The calibration fit, the steps, their lengths and (where only the initial heading differs) the
+    # attitude do not depend on the scheme: computed once for all of them.
     prepared = _prepare(recording, params, tuple(schemes), max_calibration_samples)
     steps = _detect(recording, params, max_steps)
+    lengths = params.length(steps)
     dtype = recording.acc.dtype
-    return {scheme: _from_steps(params, prepared[scheme], steps, dtype) for scheme in schemes}
+    return {scheme: _from_steps(params, prepared[scheme], steps, lengths, dtype) for scheme in schemes}
 
 
 def _headings(attitude: Array, field: Array, declination_rad) -> tuple[Array, Array]:
@@ -473,10 +475,10 @@ def _pose_correction_per_sample(params: PdrParams, prepared: _Prepared) -> Array
 
 
 @eqx.filter_jit
-def _from_steps(params: PdrParams, prepared: _Prepared, steps: Steps, dtype) -> PdrResult:
-    """Step lengths, headings, fusion and dead reckoning from the detected steps: one compiled program per
-    recording shape and strategy, shared by the calls (eager, each ``lax.scan`` would compile anew)."""
-    lengths = params.length(steps)
+def _from_steps(params: PdrParams, prepared: _Prepared, steps: Steps, lengths: Array, dtype) -> PdrResult:
+    """Headings, fusion and dead reckoning from the detected steps and their lengths (``params.length(steps)``,
+    which no scheme changes): one compiled program per recording shape and strategy, shared by the calls
+    (eager, each ``lax.scan`` would compile anew)."""
     gyro_heading, mag_heading = _headings(
         prepared.attitude[steps.index], prepared.field[steps.index], params.alignment.declination_rad
     )
