@@ -73,6 +73,25 @@ def test_recovers_known_offset_and_matrix_within_their_standard_errors():
     assert np.all(np.linalg.eigvalsh(fit.A) > 0)
 
 
+def test_fit_is_a_stationary_point_of_its_least_squares_problem():
+    # The Levenberg-Marquardt step is solved by its normal equations: the converged fit must still be the
+    # minimum of Σ (|A (m − b)| − F)² over b and the six entries of the symmetric A (F given), i.e. the
+    # gradient vanishes there while a 0.1 µT / 0.1 % step away makes it large.
+    readings, _ = session(jr.PRNGKey(3), num=1500)
+    fit = fit_ellipsoid(readings, reference_field=FIELD_UT)
+    assert fit.ok
+
+    def cost(b, entries):
+        A = unpack_symmetric3(entries)
+        return 0.5 * jnp.sum((jnp.linalg.norm((readings - b[None, :]) @ A.T, axis=-1) - FIELD_UT) ** 2)
+
+    grad = jax.grad(cost, argnums=(0, 1))
+    entries = jnp.asarray(sym_entries(np.asarray(fit.A)))
+    at_fit = np.concatenate([np.asarray(g) for g in grad(fit.b, entries)])
+    nearby = np.concatenate([np.asarray(g) for g in grad(fit.b + 0.1, entries * 1.001)])
+    assert np.linalg.norm(at_fit) < 1e-6 * np.linalg.norm(nearby)
+
+
 def test_standard_errors_are_calibrated_over_a_monte_carlo():
     """Over 200 sessions Σ (Mahalanobis distance) is χ²(200·k) when the covariance is right."""
     num_sessions = 200

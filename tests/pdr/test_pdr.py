@@ -422,5 +422,8 @@ def test_run_schemes_shares_the_fit_and_equals_run():
     for scheme, result in together.items():
         alone = run(recording, scheme=scheme)
         np.testing.assert_allclose(result.positions_m, alone.positions_m, atol=1e-12)
+        # the step lengths are computed once for all schemes, and are run's
+        np.testing.assert_array_equal(result.lengths_m, alone.lengths_m)
+    np.testing.assert_array_equal(together["initial"].lengths_m, together["online"].lengths_m)
     with pytest.raises(ValueError, match="schemes must be among"):
         run_schemes(recording, schemes=("magic",))
