@@ -257,8 +257,6 @@ class _Prepared(eqx.Module):
     """What both decision modes need before the steps."""
 
     field: Array  # (T, 3) the magnetometer as the scheme corrects it
-    acc: Array  # (T, 3) the accelerometer (the walking direction's step axes)
-    fs: Array  # () sample rate, Hz
     attitude: Array  # (T, 4) gyro attitude
     walk: Array  # (T,) walking samples
     heading0: Array  # () initial (magnetic) heading
@@ -368,8 +366,6 @@ def _prepare(
         )
         prepared[scheme] = _Prepared(
             field=field,
-            acc=recording.acc,
-            fs=jnp.asarray(recording.fs),
             attitude=attitude,
             walk=walk,
             heading0=heading0,
@@ -407,7 +403,7 @@ def run(
     params = preset_params(recording) if params is None else params
     prepared = _prepare(recording, params, (scheme,), max_calibration_samples, fit)[scheme]
     steps = _detect(recording, params, max_steps)
-    return _from_steps(params, prepared, steps, params.length(steps), recording.acc.dtype)
+    return _from_steps(params, recording, prepared, steps, params.length(steps))
 
 
 def run_schemes(
@@ -429,8 +425,7 @@ def run_schemes(
     prepared = _prepare(recording, params, tuple(schemes), max_calibration_samples)
     steps = _detect(recording, params, max_steps)
     lengths = params.length(steps)
-    dtype = recording.acc.dtype
-    return {scheme: _from_steps(params, prepared[scheme], steps, lengths, dtype) for scheme in schemes}
+    return {scheme: _from_steps(params, recording, prepared[scheme], steps, lengths) for scheme in schemes}
 
 
 def _headings(attitude: Array, field: Array, declination_rad) -> tuple[Array, Array]:
@@ -453,29 +448,33 @@ def _detect(recording: Recording, params: PdrParams, max_steps: int) -> Steps:
     return steps
 
 
-def _pose_correction(params: PdrParams, prepared: _Prepared, steps: Steps) -> Array:
+def _pose_correction(params: PdrParams, recording: Recording, prepared: _Prepared, steps: Steps) -> Array:
     """`WalkingDirection.correction` at the steps (zeros when it is off)."""
     return params.walking_direction.correction(
-        prepared.acc, prepared.attitude, steps.index, steps.mask, prepared.fs, prepared.walk
+        recording.acc, prepared.attitude, steps.index, steps.mask, recording.fs, prepared.walk
     )
 
 
-def _pose_correction_per_sample(params: PdrParams, prepared: _Prepared) -> Array | None:
+def _pose_correction_per_sample(params: PdrParams, recording: Recording, prepared: _Prepared) -> Array | None:
     """The pose correction at every sample (that of the last exactly detected step), for `run_smooth`:
     piecewise constant, so it carries no gradient. None when it is off."""
     if not params.walking_direction.enabled:
         return None
-    size = prepared.acc.shape[0]
+    size = recording.acc.shape[0]
     # At most one step per 4 samples: the detector's minimum interval is far longer at any usable rate.
-    steps = params.steps.detect(prepared.acc, fs=prepared.fs, mask=prepared.walk, max_steps=max(size // 4, 1))
-    correction = _pose_correction(params, prepared, steps)
+    steps = params.steps.detect(
+        recording.acc, fs=recording.fs, mask=prepared.walk, max_steps=max(size // 4, 1)
+    )
+    correction = _pose_correction(params, recording, prepared, steps)
     ordered = jnp.where(steps.mask, steps.index, size)
     last = jnp.searchsorted(ordered, jnp.arange(size, dtype=ordered.dtype), side="right") - 1
     return jnp.where(last >= 0, correction[jnp.clip(last, 0)], 0.0)
 
 
 @eqx.filter_jit
-def _from_steps(params: PdrParams, prepared: _Prepared, steps: Steps, lengths: Array, dtype) -> PdrResult:
+def _from_steps(
+    params: PdrParams, recording: Recording, prepared: _Prepared, steps: Steps, lengths: Array
+) -> PdrResult:
     """Headings, fusion and dead reckoning from the detected steps and their lengths (``params.length(steps)``,
     which no scheme changes): one compiled program per recording shape and strategy, shared by the calls
     (eager, each ``lax.scan`` would compile anew)."""
@@ -493,10 +492,10 @@ def _from_steps(params: PdrParams, prepared: _Prepared, steps: Steps, lengths: A
         prepared.gyro_at_start,
         prepared.heading0,
     )
-    correction = _pose_correction(params, prepared, steps)
+    correction = _pose_correction(params, recording, prepared, steps)
     if params.walking_direction.enabled:  # static; off, the headings stay exactly the fusion's
         heading = wrap_angle(heading + correction)
-    start = jnp.zeros(2, dtype)
+    start = jnp.zeros(2, recording.acc.dtype)
     positions = dead_reckon(lengths, heading, steps.mask, start)
     return PdrResult(
         positions_m=positions,
@@ -554,8 +553,7 @@ def _relaxed_from_prepared(
     filtered, level = detector.signal(recording.acc, prepared.walk, fs)
     candidate = detector.candidates(filtered, level, prepared.walk, fs)
     gyro_heading, mag_heading = _headings(prepared.attitude, prepared.field, params.alignment.declination_rad)
-    correction = _pose_correction_per_sample(params, prepared)
-    pose = jnp.zeros(time.shape, dtype) if correction is None else correction.astype(dtype)
+    correction = _pose_correction_per_sample(params, recording, prepared)
 
     def step(state, inputs):
         (
@@ -571,7 +569,7 @@ def _relaxed_from_prepared(
             position,
             distance,
         ) = state
-        cand, k, a, psi_g, psi_m, turn = inputs
+        cand, k, a, psi_g, psi_m, *turn = inputs  # turn: the pose correction, when there is one
         # Step mass within T_th before this sample (hard: whether a step is ≤ T_th ago); a step may
         # take only what is left of a budget of one, so a peak blurred over samples still counts once.
         back = k - lags
@@ -597,7 +595,7 @@ def _relaxed_from_prepared(
             k,
             relaxed=True,
         )
-        walking = new + turn  # the walking direction: the device heading and the pose correction
+        walking = new + turn[0] if turn else new  # the walking direction: device heading + pose correction
         position = position + w * length * jnp.stack([jnp.sin(walking), jnp.cos(walking)])
         distance = distance + w * length
         state = (
@@ -613,7 +611,7 @@ def _relaxed_from_prepared(
             position,
             distance,
         )
-        heading_out = state[6] if correction is None else wrap_angle(state[6] + turn)
+        heading_out = wrap_angle(state[6] + turn[0]) if turn else state[6]
         return state, (position, heading_out, w)
 
     zero = jnp.zeros((), dtype)
@@ -630,9 +628,10 @@ def _relaxed_from_prepared(
         jnp.zeros(2, dtype),
         zero,
     )
-    final, (positions, heading, step_weight) = jax.lax.scan(
-        step, initial, (candidate, jnp.arange(time.shape[0]), filtered, gyro_heading, mag_heading, pose)
-    )
+    inputs = (candidate, jnp.arange(time.shape[0]), filtered, gyro_heading, mag_heading)
+    if correction is not None:
+        inputs = (*inputs, correction.astype(dtype))
+    final, (positions, heading, step_weight) = jax.lax.scan(step, initial, inputs)
     distance = final[-1]
     return SmoothPdrResult(
         positions_m=positions,
