@@ -219,7 +219,7 @@ def throughput_mode() -> None:
 
     # (b) pdrjax without simulation and scoring, and the NumPy baselines, on the same pre-simulated walks
     # (simulation and the conversion to NumPy are not timed).
-    params = montecarlo._stack([PdrParams()])
+    params, axes = montecarlo._stack_points([PdrParams()])
     recordings, _ = montecarlo._simulate_batch(scenario, montecarlo.walk_keys(ARGS.seed, 0, chunk))
     recordings = jax.block_until_ready(recordings)
     host = jax.device_get(recordings)
@@ -229,7 +229,9 @@ def throughput_mode() -> None:
     def run_pdrjax():
         # All three schemes in one call: they share each walk's calibration fit and steps (run_schemes).
         return jax.device_get(
-            jax.block_until_ready(montecarlo._run_batch(recordings, params, SCHEMES, scenario.max_steps))
+            jax.block_until_ready(
+                montecarlo._run_batch(recordings, params, SCHEMES, scenario.max_steps, axes)
+            )
         )
 
     def run_batched():

@@ -93,7 +93,7 @@ def main() -> None:
         robust_heading,
     )
     from pdrjax.sim import Scenario
-    from pdrjax.study.montecarlo import _run_batch, _simulate_batch, walk_keys
+    from pdrjax.study.montecarlo import _run_batch, _simulate_batch, _stack_points, walk_keys
 
     scenario = Scenario(disturbance_scale=args.scale)
     recordings, _ = _simulate_batch(scenario, walk_keys(0, 0, args.walks))
@@ -103,13 +103,13 @@ def main() -> None:
     print(f"{args.walks} walks x {samples} samples, dipoles x {args.scale}")
 
     for fusion in (Eq33(), Robust()):
-        # One parameter point (the leading axis _run_batch vmaps over) with this heading fusion.
-        params = jax.tree.map(lambda x: jnp.asarray([x]), PdrParams(fusion=fusion))
+        # One parameter point with this heading fusion (its values unbatched, as monte_carlo runs it).
+        params, axes = _stack_points([PdrParams(fusion=fusion)])
         start = time.perf_counter()
-        jax.block_until_ready(_run_batch(recordings, params, ("online",), scenario.max_steps))
+        jax.block_until_ready(_run_batch(recordings, params, ("online",), scenario.max_steps, axes))
         first = time.perf_counter() - start
         start = time.perf_counter()
-        jax.block_until_ready(_run_batch(recordings, params, ("online",), scenario.max_steps))
+        jax.block_until_ready(_run_batch(recordings, params, ("online",), scenario.max_steps, axes))
         steady = time.perf_counter() - start
         print(
             f"pipeline online, fusion={fusion.name:6s}: {args.walks / steady:7.2f} walks/s (compile {first - steady:.1f} s)"

@@ -19,6 +19,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
 from pdrjax import geometry
+from pdrjax._platform import is_traced
 from pdrjax.params import number, require
 
 __all__ = [
@@ -100,12 +101,39 @@ def gyro_attitude(
     the estimate towards the measured vertical at ``k`` rad/s per radian of tilt error, so roll and pitch
     stop drifting; it is perpendicular to the vertical, so it does not turn the heading. Walking
     accelerations average out when ``1/k`` spans several steps (k ≈ 0.02–0.1 rad/s).
+
+    Without the correction the attitude is a running product of per-sample rotations, which is computed
+    as a parallel prefix product (`_prefix_attitude`) instead of a loop over the samples: the same
+    product, rounded in another order. A traced ``tilt_gain`` picks the way at run time (`lax.cond`;
+    under a `vmap` over gains both run); derivatives always follow the loop.
     """
     start = jnp.asarray(start_index)
+    bias = jnp.asarray(bias, gyr.dtype)
+    if acc is None or (not is_traced(tilt_gain) and float(tilt_gain) == 0.0):
+        return _prefix_attitude(initial, gyr, dt, bias, start)
+    return _propagated_attitude(initial, gyr, dt, bias, start, acc, jnp.asarray(tilt_gain, gyr.dtype))
+
+
+def _prefix_attitude(initial: Array, gyr: Array, dt, bias: Array, start: Array) -> Array:
+    """`gyro_attitude` without tilt correction: ``q_k = q₀ ⊗ Δ_s ⊗ … ⊗ Δ_{k−1}`` by `associative_scan`.
+
+    O(T) work in O(log T) vectorised passes, where the loop costs a fixed overhead per sample; the
+    products are renormalised once at the end (each factor is a unit quaternion, so the norm drifts by
+    round-off only, O(log T) roundings deep instead of O(T))."""
+    if gyr.shape[0] < 2:
+        return jnp.broadcast_to(initial.astype(gyr.dtype), (gyr.shape[0], 4))
+    index = jnp.arange(gyr.shape[0])
+    rotation = geometry.quat_from_rotvec((gyr - bias[None, :]) * jnp.asarray(dt, gyr.dtype))
+    identity = jnp.asarray([1.0, 0.0, 0.0, 0.0], gyr.dtype)
+    rotation = jnp.where((index >= start)[:, None], rotation, identity)
+    running = jax.lax.associative_scan(geometry.quat_multiply, rotation[:-1])
+    propagated = geometry.quat_normalize(geometry.quat_multiply(initial, running))
+    return jnp.concatenate([initial[None, :].astype(gyr.dtype), propagated])
+
+
+def _looped_attitude(initial, gyr, dt, bias, start, acc, gain) -> Array:
+    """`gyro_attitude` as the loop of its definition, tilt correction included."""
     up = jnp.array([0.0, 0.0, 1.0], gyr.dtype)
-    if acc is None:
-        acc, tilt_gain = jnp.broadcast_to(up, gyr.shape), 0.0
-    gain = jnp.asarray(tilt_gain, gyr.dtype)
 
     def step(q, inputs):
         omega, f, k = inputs
@@ -119,6 +147,23 @@ def gyro_attitude(
     steps = jnp.arange(gyr.shape[0], dtype=start.dtype)
     _, attitude = jax.lax.scan(step, initial, (gyr, acc, steps))
     return attitude
+
+
+@jax.custom_jvp
+def _propagated_attitude(initial, gyr, dt, bias, start, acc, gain) -> Array:
+    def prefix(operands):
+        return _prefix_attitude(*operands[:5])
+
+    def looped(operands):
+        return _looped_attitude(*operands)
+
+    return jax.lax.cond(gain == 0, prefix, looped, (initial, gyr, dt, bias, start, acc, gain))
+
+
+@_propagated_attitude.defjvp
+def _propagated_attitude_jvp(primals, tangents):
+    # Through the loop: at a zero gain the prefix product's derivative in the gain would be zero.
+    return jax.jvp(_looped_attitude, primals, tangents)
 
 
 class GyroBiasSource(eqx.Module):

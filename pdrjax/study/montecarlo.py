@@ -26,6 +26,7 @@ import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
+from typing import NamedTuple
 
 import equinox as eqx
 import jax
@@ -147,25 +148,57 @@ def parameter_columns(scenario: Scenario, params: PdrParams) -> dict[str, object
     return {**flatten(params, "pdr"), **sim, **flatten(scenario.error_ranges, "magnetics")}
 
 
-def _stack(items):
-    return jax.tree.map(lambda *xs: jnp.stack([jnp.asarray(x) for x in xs]), *items)
-
-
 @eqx.filter_jit
 def _simulate_batch(scenario: Scenario, keys: jax.Array):
     return jax.vmap(lambda k: simulate(scenario, key=k))(keys)
 
 
+class PointAxes(NamedTuple):
+    """How `_run_batch` vmaps over parameter points: per `PdrParams` leaf 0 (stacked) or None (shared)."""
+
+    axes: PdrParams
+    count: int
+
+
+def _stack_points(items: Sequence[PdrParams]) -> tuple[PdrParams, PointAxes]:
+    """Parameter points for `_run_batch`: the `PdrParams` with the values that differ between points
+    stacked on a leading axis and the others kept once, and the matching `PointAxes`.
+
+    A value shared by every point then stays unbatched inside the vmapped pipeline, where a branch on it
+    (`lax.cond`) runs one side only instead of both (`pdrjax.pdr.gyro_attitude` without tilt correction)."""
+    columns = list(zip(*(jax.tree.leaves(item) for item in items), strict=True))
+    shared = [all(np.array_equal(np.asarray(c[0]), np.asarray(x)) for x in c[1:]) for c in columns]
+    values = [
+        jnp.asarray(c[0]) if same else jnp.stack([jnp.asarray(x) for x in c])
+        for c, same in zip(columns, shared, strict=True)
+    ]
+    treedef = jax.tree.structure(items[0])
+    axes = jax.tree.unflatten(treedef, [None if same else 0 for same in shared])
+    return jax.tree.unflatten(treedef, values), PointAxes(axes, len(items))
+
+
 @eqx.filter_jit
-def _run_batch(recordings, params: PdrParams, schemes: tuple[str, ...], max_steps: int):
-    """Points × walks: vmap over the stacked `PdrParams` (outer) and the recordings (inner); all schemes
-    of a walk share its calibration fit (`pdrjax.pdr.run_schemes`). ``{scheme: PdrResult}``, each leaf
+def _run_batch(
+    recordings,
+    params: PdrParams,
+    schemes: tuple[str, ...],
+    max_steps: int,
+    points: PointAxes | None = None,
+):
+    """Points × walks: vmap over the parameter points (outer: `_stack_points`' values and axes, or every
+    leaf stacked on a leading axis when ``points`` is None) and the recordings (inner); all schemes of a
+    walk share its calibration fit (`pdrjax.pdr.run_schemes`). ``{scheme: PdrResult}``, each leaf
     ``(points, walks, ...)``."""
 
     def one(recording, p):
         return run_schemes(recording, p, schemes, max_steps=max_steps)
 
-    return jax.vmap(lambda p: jax.vmap(lambda r: one(r, p))(recordings))(params)
+    def over_walks(p):
+        return jax.vmap(lambda r: one(r, p))(recordings)
+
+    if points is None:
+        return jax.vmap(over_walks)(params)
+    return jax.vmap(over_walks, in_axes=(points.axes,), axis_size=points.count)(params)
 
 
 def _view(tree, *index):
@@ -377,13 +410,13 @@ def monte_carlo(
     chunk_dir = None if out_dir is None else prepare_out_dir(Path(out_dir), description)
     digest = config_hash(description)
 
-    # Points that share a scenario are vmapped together: (scenario, stacked PdrParams, point indices).
+    # Points that share a scenario are vmapped together: (scenario, (PdrParams, axes), point indices).
     by_scenario: dict[tuple, list[int]] = {}
     for i, point in enumerate(points):
         key = tuple(sorted((k, v) for k, v in point.items() if not k.startswith("pdr.")))
         by_scenario.setdefault(key, []).append(i)
     groups = [
-        (applied[indices[0]][0], _stack([applied[i][1] for i in indices]), indices)
+        (applied[indices[0]][0], _stack_points([applied[i][1] for i in indices]), indices)
         for indices in by_scenario.values()
     ]
     columns = [parameter_columns(*pair) for pair in applied]
@@ -407,10 +440,12 @@ def monte_carlo(
                 continue
         keys = walk_keys(seed, start, stop)
         rows = []
-        for point_scenario, stacked, indices in groups:
+        for point_scenario, (stacked, axes), indices in groups:
             recordings, truths = _simulate_batch(point_scenario, keys)
             host_recordings, host_truths = jax.device_get((recordings, truths))
-            all_outputs = jax.device_get(_run_batch(recordings, stacked, tuple(schemes), scenario.max_steps))
+            all_outputs = jax.device_get(
+                _run_batch(recordings, stacked, tuple(schemes), scenario.max_steps, axes)
+            )
             for j, point_index in enumerate(indices):
                 for w in wanted:
                     kept[point_index, w] = KeptWalk(

@@ -35,6 +35,7 @@ from pdrjax.pdr import (
     run,
     tilt_from_gravity,
 )
+from pdrjax.pdr import heading as heading_module
 from pdrjax.sim import IDEAL, Scenario, simulate
 from pdrjax.sim.environment import CHONGQING_DECLINATION_RAD, earth_field
 from pdrjax.types import stack_recordings
@@ -106,6 +107,59 @@ def test_tilt_correction_pulls_roll_and_pitch_to_gravity():
     # A zero gain is exactly the plain propagation.
     zero_gain = gyro_attitude(wrong_start, gyr, 0.01, jnp.zeros(3), acc=acc, tilt_gain=0.0)
     np.testing.assert_allclose(zero_gain, plain, atol=1e-15)
+
+
+def test_attitude_without_tilt_correction_is_the_loop_computed_as_a_prefix_product():
+    """The parallel prefix product (no tilt correction) against the loop of the definition: the same
+    attitude to round-off, the initial attitude held up to and including the start index."""
+    rng = np.random.default_rng(5)
+    num, start = 2001, 137
+    gyr = jnp.asarray(rng.normal(0.0, 0.6, (num, 3)))
+    acc = jnp.asarray(rng.normal(0.0, 1.0, (num, 3)) + np.array([0.0, 0.0, G]))
+    initial = geometry.quat_from_euler(0.1, -0.2, 2.5)
+    bias = jnp.array([0.01, -0.02, 0.005])
+    looped = heading_module._looped_attitude(
+        initial, gyr, 0.01, bias, jnp.asarray(start), acc, jnp.asarray(0.0)
+    )
+    prefix = gyro_attitude(initial, gyr, 0.01, bias, start)
+    np.testing.assert_allclose(prefix, looped, atol=1e-12)
+    np.testing.assert_array_equal(prefix[: start + 1], jnp.broadcast_to(initial, (start + 1, 4)))
+    # A traced gain: zero runs the prefix product, another gain the loop with its correction.
+    traced = jax.jit(lambda k: gyro_attitude(initial, gyr, 0.01, bias, start, acc=acc, tilt_gain=k))
+    np.testing.assert_allclose(traced(0.0), prefix, atol=1e-14)  # compiled: the same up to an ulp
+    corrected = heading_module._looped_attitude(
+        initial, gyr, 0.01, bias, jnp.asarray(start), acc, jnp.asarray(0.3)
+    )
+    np.testing.assert_allclose(traced(0.3), corrected, atol=1e-12)
+    assert float(jnp.max(jnp.abs(corrected - looped))) > 1e-3  # the correction does act
+    # One sample: nothing to propagate.
+    np.testing.assert_array_equal(gyro_attitude(initial, gyr[:1], 0.01, bias), initial[None, :])
+
+
+def test_attitude_derivative_in_the_tilt_gain_at_zero_follows_the_loop():
+    """At a zero gain the prefix product computes the value, but the derivative in the gain is the
+    loop's (the correction's first-order effect), not the prefix product's zero."""
+    rng = np.random.default_rng(6)
+    num = 400
+    gyr = jnp.asarray(rng.normal(0.0, 0.3, (num, 3)))
+    acc = jnp.asarray(rng.normal(0.0, 1.0, (num, 3)) + np.array([0.0, 0.0, G]))
+    initial = geometry.quat_from_euler(0.2, 0.1, 0.0)
+
+    def roll_sum(attitude):
+        return jnp.sum(geometry.quat_to_euler(attitude)[0])
+
+    def via_public(k):
+        return roll_sum(gyro_attitude(initial, gyr, 0.01, jnp.zeros(3), acc=acc, tilt_gain=k))
+
+    def via_loop(k):
+        return roll_sum(
+            heading_module._looped_attitude(initial, gyr, 0.01, jnp.zeros(3), jnp.asarray(0), acc, k)
+        )
+
+    expected = jax.grad(via_loop)(0.0)
+    assert abs(float(expected)) > 1.0
+    np.testing.assert_allclose(jax.grad(via_public)(0.0), expected, rtol=1e-10)
+    np.testing.assert_allclose(jax.jit(jax.grad(via_public))(0.0), expected, rtol=1e-10)
 
 
 def _turning_hand(bias, seconds=30.0, fs=50.0, seed=0):

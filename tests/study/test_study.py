@@ -79,6 +79,34 @@ def test_one_row_per_walk_scheme_and_point_with_metrics_and_provenance(small_tab
     assert table["fit_ok"].all()
 
 
+def test_values_shared_by_every_point_stay_unbatched(small_table):
+    """`_stack_points` stacks only the values that differ between points; a sweep that batches the tilt
+    gain (so the attitude's branch on it runs both sides) gives the rows of the unbatched run."""
+    points = [PdrParams(), eqx.tree_at(lambda p: p.fusion.alpha, PdrParams(), 0.9)]
+    values, axes = montecarlo_module._stack_points(points)
+    assert axes.count == 2
+    assert axes.axes.fusion.alpha == 0 and values.fusion.alpha.shape == (2,)
+    assert axes.axes.alignment.tilt_gain is None and values.alignment.tilt_gain.shape == ()
+    swept = monte_carlo(
+        TINY,
+        num_walks=2,
+        chunk_size=2,
+        grid={"pdr.fusion.alpha": [0.7], "pdr.alignment.tilt_gain": [0.0, 0.05]},
+        seed=3,
+        schemes=("initial",),
+        progress=False,
+    )
+    at_zero = swept[swept["pdr.alignment.tilt_gain"] == 0.0].reset_index(drop=True)
+    unbatched = small_table[
+        (small_table["pdr.fusion.alpha"] == 0.7) & (small_table["scheme"] == "initial")
+    ].reset_index(drop=True)
+    np.testing.assert_allclose(
+        at_zero[METRICS].to_numpy(float), unbatched[METRICS].to_numpy(float), rtol=1e-9
+    )
+    tilted = swept[swept["pdr.alignment.tilt_gain"] == 0.05]
+    assert not np.allclose(tilted["heading_rmse_rad"], at_zero["heading_rmse_rad"], rtol=1e-6)
+
+
 def test_named_points_run_one_setting_each_and_label_their_rows(small_table):
     """Named points (an ablation) instead of a grid: the same walks as the grid of the same values, each
     point labelled in ``point_name`` and in the summary."""
