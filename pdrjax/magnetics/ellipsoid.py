@@ -417,6 +417,28 @@ def _prior_arguments(
     return (jnp.log(scale), jnp.log(field), shape_weight, size_weight), noise, start
 
 
+class _LevenbergMarquardt(optx.LevenbergMarquardt):
+    """optimistix's Levenberg–Marquardt that also stops when it is stalled at round-off: a step was just
+    rejected and the next proposal moves the parameters by less than the tolerance.
+
+    The Cauchy test that ends the plain solver is only checked on accepted steps. In float32, once the
+    iterate is at the optimum to round-off, the loss over thousands of residuals cannot decrease any
+    further, so every step is rejected and the damping grows until a step too small to change the loss
+    is accepted: 5 to 11 idle iterations on some calibrations, and a vmapped batch runs as many as its
+    slowest member. A proposal below the tolerance is what the Cauchy test would accept as converged.
+    """
+
+    def terminate(self, fn, y, args, options, state, tags):
+        terminate, result = super().terminate(fn, y, args, options, state, tags)
+        rejections = getattr(state, "num_steps_since_acceptance", None)
+        proposal = getattr(state, "y_eval", None)
+        if rejections is None or proposal is None:  # another optimistix's state: the plain test only
+            return terminate, result
+        step = self.norm(jax.tree.map(lambda a, b: a - b, proposal, y))
+        stalled = (rejections > 0) & (step < self.atol + self.rtol * self.norm(y))
+        return terminate | stalled, result
+
+
 def _fit_core(
     samples: Array,
     mask: Array,
@@ -453,7 +475,7 @@ def _fit_core(
     # The damped step solved by its normal equations (JᵀJ + λI, 9×9, Cholesky) rather than a QR of the
     # (T + 9)×9 augmented Jacobian: the residuals are centred and scaled, so squaring the condition
     # number costs nothing measurable, and the batched QR of tall operators was most of the fit's time.
-    solver = optx.LevenbergMarquardt(rtol=rtol, atol=atol, linear_solver=lx.Normal(lx.Cholesky()))
+    solver = _LevenbergMarquardt(rtol=rtol, atol=atol, linear_solver=lx.Normal(lx.Cholesky()))
     start = _algebraic_start(u, weights)
     if prior is None:
         args = (u, weights)

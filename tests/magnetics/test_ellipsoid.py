@@ -1,6 +1,7 @@
 import subprocess
 import sys
 import textwrap
+from pathlib import Path
 
 import equinox as eqx
 import jax
@@ -392,6 +393,40 @@ def test_float32_without_x64():
     assert np.all(np.abs(b32 - np.asarray(fit64.b)) < np.asarray(fit64.b_std))
     assert np.all(np.abs(A32 - np.asarray(fit64.A)) < np.asarray(fit64.A_std))
     np.testing.assert_allclose(b_std, fit64.b_std, rtol=0.05)
+
+
+def test_float32_fit_stops_when_stalled_at_round_off():
+    """On the vendored Tyrex day-4 calibration in float32 (no x64, as a user runs it), optimistix's plain
+    Levenberg–Marquardt idles at the optimum, rejecting steps until one too small to matter is accepted;
+    pdrjax's stops at the first rejected proposal below the tolerance, at the same answer."""
+    script = textwrap.dedent(
+        """
+        import jax, numpy as np, optimistix as optx
+        import pdrjax.magnetics.ellipsoid as ellipsoid
+        from pdrjax.io.tyrex import load_tyrex_magnetometer
+        from pdrjax.magnetics import SpherePrior, fit_ellipsoid
+        _, mag, _ = load_tyrex_magnetometer("data/tyrex_calib_mag/calib_mag_Nexus5_d4")
+        ours = fit_ellipsoid(mag, prior=SpherePrior(), throw=False)
+        ellipsoid._LevenbergMarquardt = optx.LevenbergMarquardt
+        jax.clear_caches()
+        plain = fit_ellipsoid(mag, prior=SpherePrior(), throw=False)
+        assert ours.b.dtype == np.float32
+        print(repr([ours.result_name, plain.result_name, int(ours.num_steps), int(plain.num_steps),
+                    np.abs(np.asarray(ours.b) - np.asarray(plain.b)).tolist(), np.asarray(ours.b_std).tolist()]))
+        """
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", script],
+        capture_output=True,
+        text=True,
+        check=True,
+        env={"JAX_PLATFORMS": "cpu"},
+        cwd=Path(__file__).resolve().parents[2],
+    )
+    ours, plain, ours_steps, plain_steps, difference, b_std = eval(out.stdout.strip().splitlines()[-1])
+    assert ours == plain == "successful"
+    assert plain_steps >= ours_steps + 5, (ours_steps, plain_steps)
+    assert max(difference) < 0.01 * min(b_std)
 
 
 def test_float32_input_with_x64_on_returns_float32():
