@@ -357,6 +357,20 @@ def test_compiles_once_for_calls_and_vmapped_batches(monkeypatch):
     jax.vmap(fit_ellipsoid)(readings[::-1] + 1.0)
 
 
+def _without_x64(script: str):
+    """Run ``script`` in a fresh Python from the repository root, as a user without x64 would (the test
+    session itself is float64), and return the value its last printed line spells."""
+    out = subprocess.run(
+        [sys.executable, "-c", script],
+        capture_output=True,
+        text=True,
+        check=True,
+        env={"JAX_PLATFORMS": "cpu"},
+        cwd=Path(__file__).resolve().parents[2],
+    )
+    return eval(out.stdout.strip().splitlines()[-1])
+
+
 def test_float32_without_x64():
     """The float32 path as a user without x64 runs it (the test session itself is float64)."""
     script = textwrap.dedent(
@@ -372,14 +386,7 @@ def test_float32_without_x64():
         print(repr(np.concatenate([np.asarray(fit.b), np.asarray(fit.A).ravel(), np.asarray(fit.b_std)]).tolist()))
         """
     )
-    out = subprocess.run(
-        [sys.executable, "-c", script],
-        capture_output=True,
-        text=True,
-        check=True,
-        env={"JAX_PLATFORMS": "cpu"},
-    )
-    values = np.array(eval(out.stdout.strip().splitlines()[-1]))
+    values = np.array(_without_x64(script))
     b32, A32, b_std = values[:3], values[3:12].reshape(3, 3), values[12:]
     errors = sample_errors(key=jr.PRNGKey(0), dtype=jnp.float32)
     d = jr.normal(jr.PRNGKey(1), (800, 3), jnp.float32)
@@ -415,15 +422,7 @@ def test_float32_fit_stops_when_stalled_at_round_off():
                     np.abs(np.asarray(ours.b) - np.asarray(plain.b)).tolist(), np.asarray(ours.b_std).tolist()]))
         """
     )
-    out = subprocess.run(
-        [sys.executable, "-c", script],
-        capture_output=True,
-        text=True,
-        check=True,
-        env={"JAX_PLATFORMS": "cpu"},
-        cwd=Path(__file__).resolve().parents[2],
-    )
-    ours, plain, ours_steps, plain_steps, difference, b_std = eval(out.stdout.strip().splitlines()[-1])
+    ours, plain, ours_steps, plain_steps, difference, b_std = _without_x64(script)
     assert ours == plain == "successful"
     assert plain_steps >= ours_steps + 5, (ours_steps, plain_steps)
     assert max(difference) < 0.01 * min(b_std)
