@@ -167,7 +167,9 @@ def _stack_points(items: Sequence[PdrParams]) -> tuple[PdrParams, PointAxes]:
     A value shared by every point then stays unbatched inside the vmapped pipeline, where a branch on it
     (`lax.cond`) runs one side only instead of both (`pdrjax.pdr.gyro_attitude` without tilt correction)."""
     columns = list(zip(*(jax.tree.leaves(item) for item in items), strict=True))
-    shared = [all(np.array_equal(np.asarray(c[0]), np.asarray(x)) for x in c[1:]) for c in columns]
+    shared = [
+        all(np.array_equal(np.asarray(c[0]), np.asarray(x), equal_nan=True) for x in c[1:]) for c in columns
+    ]
     values = [
         jnp.asarray(c[0]) if same else jnp.stack([jnp.asarray(x) for x in c])
         for c, same in zip(columns, shared, strict=True)
