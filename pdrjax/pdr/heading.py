@@ -102,16 +102,17 @@ def gyro_attitude(
     stop drifting; it is perpendicular to the vertical, so it does not turn the heading. Walking
     accelerations average out when ``1/k`` spans several steps (k ≈ 0.02–0.1 rad/s).
 
-    Without the correction the attitude is a running product of per-sample rotations, which is computed
-    as a parallel prefix product (`_prefix_attitude`) instead of a loop over the samples: the same
-    product, rounded in another order. A traced ``tilt_gain`` picks the way at run time (`lax.cond`;
-    under a `vmap` over gains both run); derivatives always follow the loop.
+    Without the correction the attitude is a running product of per-sample rotations, computed as a
+    parallel prefix product (`_prefix_attitude`) instead of a loop over the samples when that is known
+    before tracing: ``acc`` None, or a concrete zero ``tilt_gain`` (the same product, rounded in another
+    order). A traced gain always runs the loop (its derivative in the gain is the loop's; `monte_carlo`
+    hands a zero gain that every parameter point shares to the pipeline as a constant).
     """
     start = jnp.asarray(start_index)
     bias = jnp.asarray(bias, gyr.dtype)
     if acc is None or (not is_traced(tilt_gain) and float(tilt_gain) == 0.0):
         return _prefix_attitude(initial, gyr, dt, bias, start)
-    return _propagated_attitude(initial, gyr, dt, bias, start, acc, jnp.asarray(tilt_gain, gyr.dtype))
+    return _looped_attitude(initial, gyr, dt, bias, start, acc, jnp.asarray(tilt_gain, gyr.dtype))
 
 
 def _prefix_attitude(initial: Array, gyr: Array, dt, bias: Array, start: Array) -> Array:
@@ -147,23 +148,6 @@ def _looped_attitude(initial, gyr, dt, bias, start, acc, gain) -> Array:
     steps = jnp.arange(gyr.shape[0], dtype=start.dtype)
     _, attitude = jax.lax.scan(step, initial, (gyr, acc, steps))
     return attitude
-
-
-@jax.custom_jvp
-def _propagated_attitude(initial, gyr, dt, bias, start, acc, gain) -> Array:
-    def prefix(operands):
-        return _prefix_attitude(*operands[:5])
-
-    def looped(operands):
-        return _looped_attitude(*operands)
-
-    return jax.lax.cond(gain == 0, prefix, looped, (initial, gyr, dt, bias, start, acc, gain))
-
-
-@_propagated_attitude.defjvp
-def _propagated_attitude_jvp(primals, tangents):
-    # Through the loop: at a zero gain the prefix product's derivative in the gain would be zero.
-    return jax.jvp(_looped_attitude, primals, tangents)
 
 
 class GyroBiasSource(eqx.Module):

@@ -124,9 +124,9 @@ def test_attitude_without_tilt_correction_is_the_loop_computed_as_a_prefix_produ
     prefix = gyro_attitude(initial, gyr, 0.01, bias, start)
     np.testing.assert_allclose(prefix, looped, atol=1e-12)
     np.testing.assert_array_equal(prefix[: start + 1], jnp.broadcast_to(initial, (start + 1, 4)))
-    # A traced gain: zero runs the prefix product, another gain the loop with its correction.
+    # A traced gain runs the loop, zero included (only a gain known before tracing can skip it).
     traced = jax.jit(lambda k: gyro_attitude(initial, gyr, 0.01, bias, start, acc=acc, tilt_gain=k))
-    np.testing.assert_allclose(traced(0.0), prefix, atol=1e-14)  # compiled: the same up to an ulp
+    np.testing.assert_allclose(traced(0.0), looped, atol=1e-14)
     corrected = heading_module._looped_attitude(
         initial, gyr, 0.01, bias, jnp.asarray(start), acc, jnp.asarray(0.3)
     )
@@ -137,8 +137,9 @@ def test_attitude_without_tilt_correction_is_the_loop_computed_as_a_prefix_produ
 
 
 def test_attitude_derivative_in_the_tilt_gain_at_zero_follows_the_loop():
-    """At a zero gain the prefix product computes the value, but the derivative in the gain is the
-    loop's (the correction's first-order effect), not the prefix product's zero."""
+    """The derivative in the gain at zero is the loop's (the correction's first-order effect): a gain
+    being differentiated is traced, so the prefix product, whose derivative in the gain is zero, is not
+    taken."""
     rng = np.random.default_rng(6)
     num = 400
     gyr = jnp.asarray(rng.normal(0.0, 0.3, (num, 3)))

@@ -80,13 +80,17 @@ def test_one_row_per_walk_scheme_and_point_with_metrics_and_provenance(small_tab
 
 
 def test_values_shared_by_every_point_stay_unbatched(small_table):
-    """`_stack_points` stacks only the values that differ between points; a sweep that batches the tilt
-    gain (so the attitude's branch on it runs both sides) gives the rows of the unbatched run."""
+    """`_stack_points` stacks only the values that differ between points, and marks a shared zero tilt
+    gain (the pipeline then takes the attitude's prefix product); a sweep over the tilt gain runs the
+    attitude's loop, and its zero point gives the rows of the prefix-product run."""
     points = [PdrParams(), eqx.tree_at(lambda p: p.fusion.alpha, PdrParams(), 0.9)]
     values, axes = montecarlo_module._stack_points(points)
     assert axes.count == 2
     assert axes.axes.fusion.alpha == 0 and values.fusion.alpha.shape == (2,)
     assert axes.axes.alignment.tilt_gain is None and values.alignment.tilt_gain.shape == ()
+    assert axes.tilt_free
+    tilted = eqx.tree_at(lambda p: p.alignment.tilt_gain, PdrParams(), 0.05)
+    assert not montecarlo_module._stack_points([PdrParams(), tilted])[1].tilt_free
     swept = monte_carlo(
         TINY,
         num_walks=2,
