@@ -475,7 +475,10 @@ def _fit_core(
     # The damped step solved by its normal equations (JᵀJ + λI, 9×9, Cholesky) rather than a QR of the
     # (T + 9)×9 augmented Jacobian: the residuals are centred and scaled, so squaring the condition
     # number costs nothing measurable, and the batched QR of tall operators was most of the fit's time.
-    solver = _LevenbergMarquardt(rtol=rtol, atol=atol, linear_solver=lx.Normal(lx.Cholesky()))
+    # Below float64 the loss cannot decrease at the optimum and the plain solver idles there (see
+    # _LevenbergMarquardt); in float64 it has not been seen to, and the extra test costs compile time.
+    solver_type = _LevenbergMarquardt if jnp.finfo(dtype).bits < 64 else optx.LevenbergMarquardt
+    solver = solver_type(rtol=rtol, atol=atol, linear_solver=lx.Normal(lx.Cholesky()))
     start = _algebraic_start(u, weights)
     if prior is None:
         args = (u, weights)
