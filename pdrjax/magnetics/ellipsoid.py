@@ -434,7 +434,7 @@ class _LevenbergMarquardt(optx.LevenbergMarquardt):
         proposal = getattr(state, "y_eval", None)
         if rejections is None or proposal is None:  # another optimistix's state: the plain test only
             return terminate, result
-        step = self.norm(jax.tree.map(lambda a, b: a - b, proposal, y))
+        step = self.norm(proposal - y)
         stalled = (rejections > 0) & (step < self.atol + self.rtol * self.norm(y))
         return terminate | stalled, result
 

@@ -105,8 +105,8 @@ def gyro_attitude(
     Without the correction the attitude is a running product of per-sample rotations, computed as a
     parallel prefix product (`_prefix_attitude`) instead of a loop over the samples when that is known
     before tracing: ``acc`` None, or a concrete zero ``tilt_gain`` (the same product, rounded in another
-    order). A traced gain always runs the loop (its derivative in the gain is the loop's; `monte_carlo`
-    hands a zero gain that every parameter point shares to the pipeline as a constant).
+    order). A traced gain always runs the loop (its derivative in the gain is the loop's); a zero gain
+    that is to stay fixed can be made a constant with `Alignment.with_constant_zero_gain`.
     """
     start = jnp.asarray(start_index)
     bias = jnp.asarray(bias, gyr.dtype)
@@ -121,15 +121,16 @@ def _prefix_attitude(initial: Array, gyr: Array, dt, bias: Array, start: Array) 
     O(T) work in O(log T) vectorised passes, where the loop costs a fixed overhead per sample; the
     products are renormalised once at the end (each factor is a unit quaternion, so the norm drifts by
     round-off only, O(log T) roundings deep instead of O(T))."""
+    initial = initial.astype(gyr.dtype)
     if gyr.shape[0] < 2:
-        return jnp.broadcast_to(initial.astype(gyr.dtype), (gyr.shape[0], 4))
+        return jnp.broadcast_to(initial, (gyr.shape[0], 4))
     index = jnp.arange(gyr.shape[0])
     rotation = geometry.quat_from_rotvec((gyr - bias[None, :]) * jnp.asarray(dt, gyr.dtype))
     identity = jnp.asarray([1.0, 0.0, 0.0, 0.0], gyr.dtype)
     rotation = jnp.where((index >= start)[:, None], rotation, identity)
     running = jax.lax.associative_scan(geometry.quat_multiply, rotation[:-1])
     propagated = geometry.quat_normalize(geometry.quat_multiply(initial, running))
-    return jnp.concatenate([initial[None, :].astype(gyr.dtype), propagated])
+    return jnp.concatenate([initial[None, :], propagated])
 
 
 def _looped_attitude(initial, gyr, dt, bias, start, acc, gain) -> Array:
@@ -306,6 +307,16 @@ class Alignment(eqx.Module):
         require(self, "tilt_gain", lambda v: v >= 0, "≥ 0 (rad/s)")
         if not self.fallback_s > 0:
             raise ValueError(f"Alignment: fallback_s must be positive, got {self.fallback_s}")
+
+    def with_constant_zero_gain(self) -> Alignment:
+        """This alignment with a concrete zero ``tilt_gain`` held as the Python constant 0.0 (else
+        unchanged). A jitted pipeline then knows before tracing that there is no tilt correction, and
+        `gyro_attitude` takes its prefix product; a zero that is an array leaf is traced and runs the loop.
+        For values that stay fixed across calls (a constant is part of the compiled program)."""
+        gain = self.tilt_gain
+        if is_traced(gain) or jnp.ndim(gain) != 0 or float(gain) != 0.0:
+            return self
+        return eqx.tree_at(lambda alignment: alignment.tilt_gain, self, 0.0)
 
     @eqx.filter_jit
     def bias(

@@ -154,21 +154,20 @@ def _simulate_batch(scenario: Scenario, keys: jax.Array):
 
 
 class PointAxes(NamedTuple):
-    """How `_run_batch` vmaps over parameter points: per `PdrParams` leaf 0 (stacked) or None (shared);
-    the number of points; and whether every point has no tilt correction (a shared zero tilt gain)."""
+    """How `_run_batch` vmaps over parameter points: per `PdrParams` leaf 0 (stacked) or None (shared),
+    and the number of points."""
 
     axes: PdrParams
     count: int
-    tilt_free: bool = False
 
 
 def _stack_points(items: Sequence[PdrParams]) -> tuple[PdrParams, PointAxes]:
     """Parameter points for `_run_batch`: the `PdrParams` with the values that differ between points
     stacked on a leading axis and the others kept once, and the matching `PointAxes`.
 
-    A value shared by every point stays unbatched inside the vmapped pipeline. A shared zero tilt gain is
-    handed to the pipeline as a constant (`PointAxes.tilt_free`), so that `pdrjax.pdr.gyro_attitude`
-    computes the attitude as a prefix product, which it can only choose before tracing."""
+    A value shared by every point stays unbatched inside the vmapped pipeline; a shared zero tilt gain
+    becomes a constant (`pdrjax.pdr.Alignment.with_constant_zero_gain`), so that the attitude is computed
+    as a prefix product, a choice made before tracing."""
     columns = list(zip(*(jax.tree.leaves(item) for item in items), strict=True))
     shared = [
         all(np.array_equal(np.asarray(c[0]), np.asarray(x), equal_nan=True) for x in c[1:]) for c in columns
@@ -179,8 +178,9 @@ def _stack_points(items: Sequence[PdrParams]) -> tuple[PdrParams, PointAxes]:
     ]
     treedef = jax.tree.structure(items[0])
     axes = jax.tree.unflatten(treedef, [None if same else 0 for same in shared])
-    gains = {float(np.asarray(item.alignment.tilt_gain)) for item in items}
-    return jax.tree.unflatten(treedef, values), PointAxes(axes, len(items), gains == {0.0})
+    params = jax.tree.unflatten(treedef, values)
+    params = eqx.tree_at(lambda p: p.alignment, params, params.alignment.with_constant_zero_gain())
+    return params, PointAxes(axes, len(items))
 
 
 @eqx.filter_jit
@@ -204,8 +204,6 @@ def _run_batch(
 
     if points is None:
         return jax.vmap(over_walks)(params)
-    if points.tilt_free:
-        params = eqx.tree_at(lambda p: p.alignment.tilt_gain, params, 0.0)  # a constant: see _stack_points
     return jax.vmap(over_walks, in_axes=(points.axes,), axis_size=points.count)(params)
 
 

@@ -80,17 +80,18 @@ def test_one_row_per_walk_scheme_and_point_with_metrics_and_provenance(small_tab
 
 
 def test_values_shared_by_every_point_stay_unbatched(small_table):
-    """`_stack_points` stacks only the values that differ between points, and marks a shared zero tilt
-    gain (the pipeline then takes the attitude's prefix product); a sweep over the tilt gain runs the
+    """`_stack_points` stacks only the values that differ between points, and makes a shared zero tilt
+    gain a constant (the pipeline then takes the attitude's prefix product); a sweep over the tilt gain runs the
     attitude's loop, and its zero point gives the rows of the prefix-product run."""
     points = [PdrParams(), eqx.tree_at(lambda p: p.fusion.alpha, PdrParams(), 0.9)]
     values, axes = montecarlo_module._stack_points(points)
     assert axes.count == 2
     assert axes.axes.fusion.alpha == 0 and values.fusion.alpha.shape == (2,)
-    assert axes.axes.alignment.tilt_gain is None and values.alignment.tilt_gain.shape == ()
-    assert axes.tilt_free
+    assert axes.axes.alignment.tilt_gain is None
+    assert values.alignment.tilt_gain == 0.0 and isinstance(values.alignment.tilt_gain, float)  # a constant
     tilted = eqx.tree_at(lambda p: p.alignment.tilt_gain, PdrParams(), 0.05)
-    assert not montecarlo_module._stack_points([PdrParams(), tilted])[1].tilt_free
+    gains = montecarlo_module._stack_points([PdrParams(), tilted])[0].alignment.tilt_gain
+    assert not isinstance(gains, float) and gains.shape == (2,)
     swept = monte_carlo(
         TINY,
         num_walks=2,
