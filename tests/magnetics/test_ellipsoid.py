@@ -357,11 +357,39 @@ def test_compiles_once_for_calls_and_vmapped_batches(monkeypatch):
     jax.vmap(fit_ellipsoid)(readings[::-1] + 1.0)
 
 
-def _without_x64(script: str):
-    """Run ``script`` in a fresh Python from the repository root, as a user without x64 would (the test
-    session itself is float64), and return the value its last printed line spells."""
+# Both float32 checks run in one fresh Python without x64, as a user without x64 would (the test session
+# itself is float64): one interpreter start and one JAX import instead of two.
+_FLOAT32_SCRIPT = textwrap.dedent(
+    """
+    import jax, jax.numpy as jnp, jax.random as jr, numpy as np, optimistix as optx
+    import pdrjax.magnetics.ellipsoid as ellipsoid
+    from pdrjax.io.tyrex import load_tyrex_magnetometer
+    from pdrjax.magnetics import SpherePrior, fit_ellipsoid, sample_errors
+    errors = sample_errors(key=jr.PRNGKey(0))
+    d = jr.normal(jr.PRNGKey(1), (800, 3)); d = d / jnp.linalg.norm(d, axis=1, keepdims=True)
+    readings = errors.distort(50.0 * d) + 0.4 * jr.normal(jr.PRNGKey(2), (800, 3))
+    fit = fit_ellipsoid(readings, reference_field=50.0)
+    assert readings.dtype == jnp.float32 and fit.A.dtype == jnp.float32
+    assert bool(fit.ok), fit.result
+    simulated = np.concatenate([np.asarray(fit.b), np.asarray(fit.A).ravel(), np.asarray(fit.b_std)]).tolist()
+    _, mag, _ = load_tyrex_magnetometer("data/tyrex_calib_mag/calib_mag_Nexus5_d4")
+    ours = fit_ellipsoid(mag, prior=SpherePrior(), throw=False)
+    ellipsoid._LevenbergMarquardt = optx.LevenbergMarquardt
+    jax.clear_caches()
+    plain = fit_ellipsoid(mag, prior=SpherePrior(), throw=False)
+    assert ours.b.dtype == np.float32
+    stalled = [ours.result_name, plain.result_name, int(ours.num_steps), int(plain.num_steps),
+               np.abs(np.asarray(ours.b) - np.asarray(plain.b)).tolist(), np.asarray(ours.b_std).tolist()]
+    print(repr({"simulated": simulated, "stalled": stalled}))
+    """
+)
+
+
+@pytest.fixture(scope="module")
+def float32_without_x64():
+    """What `_FLOAT32_SCRIPT` printed, run from the repository root without x64."""
     out = subprocess.run(
-        [sys.executable, "-c", script],
+        [sys.executable, "-c", _FLOAT32_SCRIPT],
         capture_output=True,
         text=True,
         check=True,
@@ -371,22 +399,9 @@ def _without_x64(script: str):
     return eval(out.stdout.strip().splitlines()[-1])
 
 
-def test_float32_without_x64():
-    """The float32 path as a user without x64 runs it (the test session itself is float64)."""
-    script = textwrap.dedent(
-        """
-        import jax, jax.numpy as jnp, jax.random as jr, numpy as np
-        from pdrjax.magnetics import fit_ellipsoid, sample_errors
-        errors = sample_errors(key=jr.PRNGKey(0))
-        d = jr.normal(jr.PRNGKey(1), (800, 3)); d = d / jnp.linalg.norm(d, axis=1, keepdims=True)
-        readings = errors.distort(50.0 * d) + 0.4 * jr.normal(jr.PRNGKey(2), (800, 3))
-        fit = fit_ellipsoid(readings, reference_field=50.0)
-        assert readings.dtype == jnp.float32 and fit.A.dtype == jnp.float32
-        assert bool(fit.ok), fit.result
-        print(repr(np.concatenate([np.asarray(fit.b), np.asarray(fit.A).ravel(), np.asarray(fit.b_std)]).tolist()))
-        """
-    )
-    values = np.array(_without_x64(script))
+def test_float32_without_x64(float32_without_x64):
+    """The float32 path as a user without x64 runs it: a simulated session, compared with float64."""
+    values = np.array(float32_without_x64["simulated"])
     b32, A32, b_std = values[:3], values[3:12].reshape(3, 3), values[12:]
     errors = sample_errors(key=jr.PRNGKey(0), dtype=jnp.float32)
     d = jr.normal(jr.PRNGKey(1), (800, 3), jnp.float32)
@@ -402,27 +417,11 @@ def test_float32_without_x64():
     np.testing.assert_allclose(b_std, fit64.b_std, rtol=0.05)
 
 
-def test_float32_fit_stops_when_stalled_at_round_off():
+def test_float32_fit_stops_when_stalled_at_round_off(float32_without_x64):
     """On the vendored Tyrex day-4 calibration in float32 (no x64, as a user runs it), optimistix's plain
     Levenberg–Marquardt idles at the optimum, rejecting steps until one too small to matter is accepted;
     pdrjax's stops at the first rejected proposal below the tolerance, at the same answer."""
-    script = textwrap.dedent(
-        """
-        import jax, numpy as np, optimistix as optx
-        import pdrjax.magnetics.ellipsoid as ellipsoid
-        from pdrjax.io.tyrex import load_tyrex_magnetometer
-        from pdrjax.magnetics import SpherePrior, fit_ellipsoid
-        _, mag, _ = load_tyrex_magnetometer("data/tyrex_calib_mag/calib_mag_Nexus5_d4")
-        ours = fit_ellipsoid(mag, prior=SpherePrior(), throw=False)
-        ellipsoid._LevenbergMarquardt = optx.LevenbergMarquardt
-        jax.clear_caches()
-        plain = fit_ellipsoid(mag, prior=SpherePrior(), throw=False)
-        assert ours.b.dtype == np.float32
-        print(repr([ours.result_name, plain.result_name, int(ours.num_steps), int(plain.num_steps),
-                    np.abs(np.asarray(ours.b) - np.asarray(plain.b)).tolist(), np.asarray(ours.b_std).tolist()]))
-        """
-    )
-    ours, plain, ours_steps, plain_steps, difference, b_std = _without_x64(script)
+    ours, plain, ours_steps, plain_steps, difference, b_std = float32_without_x64["stalled"]
     assert ours == plain == "successful"
     assert plain_steps >= ours_steps + 5, (ours_steps, plain_steps)
     assert max(difference) < 0.01 * min(b_std)
