@@ -20,7 +20,9 @@ degrees. Four tests look for that, each on its own evidence, and every sample re
 
 A sample is ``disturbed`` when a test fails there or failed less than ``hold_s`` ago (bit ``hold``):
 the field must pass every test for ``hold_s`` before it is trusted again, so a decision does not
-flicker at the edge of a disturbance.
+flicker at the edge of a disturbance. With ``debounce_s`` > 0 a failure counts only once failures fill
+``debounce_fraction`` of the last ``debounce_s`` (causal), so that isolated alarms of a noisy test
+neither flag a sample nor start a hold; off by default (see `DisturbanceTests`).
 """
 
 from __future__ import annotations
@@ -50,6 +52,14 @@ class DisturbanceTests(eqx.Module):
     magnetometer (~0.6 µT, i.e. ~0.7° on a 50 µT field). 8° of dip: the dip also carries the error of
     the tilt estimate, and on the hand-held Tyrex texting walks undisturbed stretches reach ±7°
     (4° flagged 9 % of the clean walk; chosen on those two development walks, not held out).
+
+    ``debounce_s`` (default 0: every failure counts) and ``debounce_fraction``: see the module
+    docstring. Measured with ``debounce_s=0.5, debounce_fraction=0.8``: on 20 simulated walks past
+    dipoles (``experiment=disturbance_mc study.num_walks=20``) detection precision 0.28 → 0.67 and
+    recall 0.96 → 0.68 (9.8 % truly disturbed; detected 34 % → 11 %), the robust heading's RMSE
+    2.15° → 2.39°; on the two Tyrex walks (``robust_heading`` with these tests, the ``phone`` preset's
+    alignment) the robust heading 1.35° / 4.66° → 3.50° / 5.93°: trusting more of these walks' fields
+    costs the heading (the filter, not the detector, limits it), so the default stays as it was.
     """
 
     magnitude_tol_uT: Float[Array, ""] = number(5.0)
@@ -57,11 +67,15 @@ class DisturbanceTests(eqx.Module):
     heading_rate_tol_rad: Float[Array, ""] = number(float(np.deg2rad(5.0)))
     window_s: Float[Array, ""] = number(1.0)
     hold_s: Float[Array, ""] = number(1.0)
+    debounce_s: Float[Array, ""] = number(0.0)
+    debounce_fraction: Float[Array, ""] = number(0.5)
 
     def __check_init__(self):
         for name in ("magnitude_tol_uT", "dip_tol_rad", "heading_rate_tol_rad", "window_s"):
             require(self, name, lambda v: v > 0, "positive")
-        require(self, "hold_s", lambda v: v >= 0, "≥ 0 s")
+        for name in ("hold_s", "debounce_s"):
+            require(self, name, lambda v: v >= 0, "≥ 0 s")
+        require(self, "debounce_fraction", lambda v: (v > 0) & (v <= 1), "in (0, 1]")
 
 
 class Disturbance(eqx.Module):
@@ -205,6 +219,15 @@ def _detect(
     reasons = sum(jnp.where(failed[name], REASONS[name], 0) for name in failed)
     reasons = jnp.where(mask, reasons, 0)
     any_failed = reasons != 0
+    # Debounce: a failure counts once failures fill `debounce_fraction` of the last `debounce_s`
+    # (causal); isolated alarms of a noisy test then neither flag a sample nor start a hold.
+    window = jnp.maximum(jnp.round(jnp.asarray(tests.debounce_s, dtype) * fs), 1).astype(index.dtype)
+    failures = jnp.concatenate([jnp.zeros(1, index.dtype), jnp.cumsum(any_failed.astype(index.dtype))])
+    recent = failures[index + 1] - failures[jnp.maximum(index + 1 - window, 0)]
+    filled = jnp.minimum(index + 1, window).astype(dtype) * jnp.asarray(tests.debounce_fraction, dtype)
+    persistent = recent.astype(dtype) >= filled
+    any_failed = any_failed & persistent
+    reasons = jnp.where(any_failed, reasons, 0)
     # Hold: within `hold` samples after the last failure (causal, so an online user sees the same).
     last_failure = jax.lax.cummax(jnp.where(any_failed, index, -(hold + 1)))
     held = mask & ~any_failed & (index - last_failure <= hold)

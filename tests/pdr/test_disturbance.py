@@ -121,6 +121,36 @@ def test_nis_flags_pass_through_and_hold_keeps_the_decision_for_hold_s():
     assert counts["nis"] == 100 and counts["hold"] == 25 and counts["disturbed"] == 125
 
 
+def test_debounce_drops_isolated_alarms_and_flags_persistent_failures_after_the_fraction_fills():
+    """Single-sample alarms (every 10th sample of 100–300) flag every sample after them for ``hold_s``
+    without a debounce; with one (0.2 s = 10 samples, half of them failing) they flag nothing, while a
+    persistent failure (400–500) is flagged once it fills half the window, then held."""
+    _, attitude, field = _turning_body()
+    rejected = jnp.zeros(1000, bool).at[100:300:10].set(True).at[SPAN].set(True)
+    plain = _detect(field, attitude, nis_rejected=rejected, tests=DisturbanceTests(hold_s=0.5))
+    assert np.asarray(plain.disturbed)[100:316].all()  # the hold (25 samples) fills the gaps of 9
+    tests = DisturbanceTests(hold_s=0.5, debounce_s=0.2, debounce_fraction=0.5)
+    result = _detect(field, attitude, nis_rejected=rejected, tests=tests)
+    disturbed = np.asarray(result.disturbed)
+    assert not disturbed[:404].any()  # isolated alarms, and the span's first 4 samples: not yet 5 of 10
+    assert _has(result, "nis")[404:500].all() and _has(result, "hold")[500:525].all()
+    assert disturbed[404:525].all() and not disturbed[525:].any()
+    assert result.counts()["disturbed"] == 121
+    # The default (no debounce) is the plain detector.
+    default = _detect(
+        field, attitude, nis_rejected=rejected, tests=DisturbanceTests(hold_s=0.5, debounce_s=0.0)
+    )
+    np.testing.assert_array_equal(np.asarray(default.reasons), np.asarray(plain.reasons))
+
+
+@pytest.mark.parametrize(
+    "bad", [{"debounce_s": -0.1}, {"debounce_fraction": 0.0}, {"debounce_fraction": 1.5}, {"hold_s": -1.0}]
+)
+def test_disturbance_tests_reject_bad_durations_and_fractions(bad):
+    with pytest.raises(ValueError, match=next(iter(bad))):
+        DisturbanceTests(**bad)
+
+
 def test_mask_limits_testing_and_counts():
     _, attitude, field = _turning_body()
     field = field.at[SPAN].multiply(1.25)
