@@ -10,7 +10,8 @@ What is scored against what:
 - `pdrjax.evaluate.landmarks`: a real track against the timed landmarks of an IPIN log
   (`score_landmarks`, `track_at_landmarks`: closed loop, landmark RMSE before and after the best rotation);
 - `pdrjax.evaluate.mocap`: an attitude estimate's heading against a motion capture (`align_mocap` puts
-  the capture on the phone's clock and axes, `score_heading` scores the phone's +y axis);
+  the capture on the phone's clock and axes, `score_heading` scores the phone's +y axis,
+  `score_detection` an estimator's magnetometer trust against the capture's truth);
 - `pdrjax.evaluate.tyrex`: the Tyrex adapter of the above (`align_tyrex`, `evaluate_walk`);
 - `pdrjax.evaluate.diagnosis`: one recording's headings, their departure from a reference, yaw rates,
   landmark segments, field strength and streams (`diagnose`, `diagnosis_figure`);
@@ -54,6 +55,7 @@ from pdrjax.evaluate.landmarks import best_rotation as best_rotation
 from pdrjax.evaluate.landmarks import landmark_sample_index as landmark_sample_index
 from pdrjax.evaluate.landmarks import score_landmarks as score_landmarks
 from pdrjax.evaluate.landmarks import track_at_landmarks as track_at_landmarks
+from pdrjax.evaluate.mocap import DetectionScore as DetectionScore
 from pdrjax.evaluate.mocap import HeadingScore as HeadingScore
 from pdrjax.evaluate.mocap import MocapAlignment as MocapAlignment
 from pdrjax.evaluate.mocap import align_mocap as align_mocap
@@ -61,8 +63,10 @@ from pdrjax.evaluate.mocap import estimate_time_alignment as estimate_time_align
 from pdrjax.evaluate.mocap import fit_body_alignment as fit_body_alignment
 from pdrjax.evaluate.mocap import gyro_only_attitude as gyro_only_attitude
 from pdrjax.evaluate.mocap import integrate_gyro as integrate_gyro
+from pdrjax.evaluate.mocap import magnetic_heading_error as magnetic_heading_error
 from pdrjax.evaluate.mocap import mocap_body_rates as mocap_body_rates
 from pdrjax.evaluate.mocap import pooled_rows as pooled_rows
+from pdrjax.evaluate.mocap import score_detection as score_detection
 from pdrjax.evaluate.mocap import score_heading as score_heading
 from pdrjax.evaluate.mocap import screen_glitches as screen_glitches
 from pdrjax.evaluate.simulated import Metrics as Metrics
@@ -83,6 +87,7 @@ __all__ = [
     "PDRJAX_ESTIMATORS",
     "REFERENCE_ESTIMATORS",
     "REJECTION_SETTINGS",
+    "DetectionScore",
     "Diagnosis",
     "Estimate",
     "Estimator",
@@ -111,6 +116,7 @@ __all__ = [
     "heading_rmse",
     "integrate_gyro",
     "landmark_sample_index",
+    "magnetic_heading_error",
     "match_events",
     "mocap_body_rates",
     "pick_calibration",
@@ -118,6 +124,7 @@ __all__ = [
     "pooled_table",
     "positions_at",
     "run_fusion",
+    "score_detection",
     "score_heading",
     "score_landmarks",
     "score_walk",

@@ -83,17 +83,28 @@ class Estimate:
             ENU and for the IPIN AHRS; west in Fusion's NWU: worlds differ by a constant yaw).
         quat: ``(N, 4)`` body-to-world quaternions, scalar first, in the estimator's own z-up world; None
             where the source gives a heading only.
+        disturbed: ``(N,)`` the samples whose field the estimator did not trust, where it decides per
+            sample (pdrjax's robust heading); None otherwise. ``evaluate_walk`` scores them against the
+            capture (`pdrjax.evaluate.score_detection`).
+        field_uT: ``(N, 3)`` the calibrated field those decisions were made on, phone axes, µT.
     """
 
     t_s: np.ndarray
     heading_rad: np.ndarray
     quat: np.ndarray | None = None
+    disturbed: np.ndarray | None = None
+    field_uT: np.ndarray | None = None
+
+    def __post_init__(self):
+        if (self.disturbed is None) != (self.field_uT is None):
+            raise ValueError("Estimate: give both disturbed and field_uT, or neither")
 
     @classmethod
-    def from_quat(cls, t_s, quat) -> Estimate:
-        """The estimate of body-to-world quaternions ``(N, 4)`` at times ``(N,)``."""
+    def from_quat(cls, t_s, quat, **magnetometer) -> Estimate:
+        """The estimate of body-to-world quaternions ``(N, 4)`` at times ``(N,)`` (``magnetometer``:
+        ``disturbed`` and ``field_uT``, where the estimator has them)."""
         quat = np.asarray(quat, float)
-        return cls(np.asarray(t_s, float), np.asarray(_heading_from_quat(quat)), quat)
+        return cls(np.asarray(t_s, float), np.asarray(_heading_from_quat(quat)), quat, **magnetometer)
 
 
 @dataclass(frozen=True)
@@ -287,7 +298,12 @@ class PdrjaxRobust:
             else self.alignment,
             **({} if self.detection else no_detection()),
         )
-        return Estimate.from_quat(np.asarray(recording.t), np.asarray(out.attitude))
+        return Estimate.from_quat(
+            np.asarray(recording.t),
+            np.asarray(out.attitude),
+            disturbed=np.asarray(out.disturbance.disturbed | ~out.track.used),
+            field_uT=np.asarray(out.field_uT),
+        )
 
 
 REFERENCE_ESTIMATORS: tuple[Estimator, ...] = (

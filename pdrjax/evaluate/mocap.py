@@ -38,6 +38,13 @@ error of the heading change since the start, what a navigator initialised with a
 The 1-s increment error ``wrap(e(t + 1 s) − e(t))`` needs no offset. The estimator's heading is
 interpolated at the frame times through unwrapping (NaN outside its time span). With ψ clockwise, ``c``
 has the opposite sign of a counter-clockwise yaw offset.
+
+**The magnetometer's truth.** The capture also says how far the field itself can be trusted:
+`magnetic_heading_error` levels each sample's calibrated field with the capture's attitude (no
+tilt-estimation error) and compares its magnetic heading with the capture's heading, constant offset
+removed. Where it departs by more than a threshold (default 5°, the robust filter's σ_m) the field is
+truly disturbed for heading purposes (a nearby source, the room's own field, a calibration error);
+`score_detection` scores an estimator's per-sample trust decisions against that (precision, recall).
 """
 
 from __future__ import annotations
@@ -51,9 +58,10 @@ import numpy as np
 
 from pdrjax import geometry
 from pdrjax.io.streams import resample
-from pdrjax.pdr.heading import gyro_attitude
+from pdrjax.pdr.heading import gyro_attitude, magnetic_heading
 
 __all__ = [
+    "DetectionScore",
     "HeadingScore",
     "MocapAlignment",
     "align_mocap",
@@ -61,8 +69,10 @@ __all__ = [
     "fit_body_alignment",
     "gyro_only_attitude",
     "integrate_gyro",
+    "magnetic_heading_error",
     "mocap_body_rates",
     "pooled_rows",
+    "score_detection",
     "score_heading",
     "screen_glitches",
 ]
@@ -88,11 +98,15 @@ _geo = SimpleNamespace(
             "quat_multiply",
             "quat_rotate",
             "quat_slerp",
+            "quat_to_euler",
             "quat_to_rotvec",
         )
     }
 )
 _propagate = jax.jit(gyro_attitude)
+_magnetic_heading = jax.jit(magnetic_heading)
+# Magnetic heading error above which a field counts as truly disturbed: the robust filter's σ_m.
+DISTURBED_DEG = 5.0
 
 
 # ------------------------------------------------------------------------------------------ containers
@@ -631,4 +645,93 @@ def score_heading(alignment: MocapAlignment, t_est: np.ndarray, attitude: np.nda
         error_rad=_np(_geo.angle_diff(error[mask], offset)),
         error_start_rad=_np(_geo.angle_diff(error[mask], offset_start)),
         error_1s_rad=increments[pairs],
+    )
+
+
+# ------------------------------------------------------------------------------------------ magnetometer
+
+
+@dataclass(frozen=True)
+class DetectionScore:
+    """Per-sample magnetometer trust decisions against the capture's truth (`score_detection`).
+
+    Attributes:
+        tested: samples with a truth (bracketed by scored capture frames).
+        truth_frac: the fraction of them whose magnetic heading is off by more than the threshold.
+        detected_frac: the fraction flagged as disturbed.
+        precision: of the flagged samples, the fraction truly off (NaN when none is flagged).
+        recall: of the samples truly off, the fraction flagged (NaN when none is off).
+    """
+
+    tested: int
+    truth_frac: float
+    detected_frac: float
+    precision: float
+    recall: float
+
+    def row(self) -> dict:
+        """The fields as a flat dict (for tables)."""
+        return dict(self.__dict__)
+
+
+def magnetic_heading_error(
+    alignment: MocapAlignment, t_s: np.ndarray, field_body_uT: np.ndarray
+) -> np.ndarray:
+    """Error of the magnetic heading of a calibrated field, levelled with the capture's attitude, against
+    the capture's heading, with the constant offset (circular mean) removed (module docstring).
+
+    Args:
+        alignment: from `align_mocap` / `pdrjax.evaluate.align_tyrex`.
+        t_s: ``(T,)`` sample times on the phone clock, s, increasing.
+        field_body_uT: ``(T, 3)`` the field in the phone's axes, µT (as the estimator corrected it).
+
+    Returns:
+        ``(T,)`` error, rad; NaN where the two capture frames around the sample are not both scored.
+    """
+    t_s, field = _np(t_s), _np(field_body_uT)
+    _check_times(t_s, "t_s", "magnetic_heading_error")
+    _check_rows(field, t_s, "field_body_uT", "magnetic_heading_error")
+    frames = alignment.t_s
+    i = np.clip(np.searchsorted(frames, t_s, side="right") - 1, 0, frames.size - 2)
+    truth = alignment.scored[i] & alignment.scored[i + 1] & (t_s >= frames[0]) & (t_s <= frames[-1])
+    if not truth.any():
+        raise ValueError("magnetic_heading_error: no sample lies between two scored capture frames")
+    quat = np.where(np.isfinite(alignment.quat_ref), alignment.quat_ref, np.array([1.0, 0.0, 0.0, 0.0]))
+    attitude = _quat_at(t_s[truth], frames, quat)
+    roll, pitch, _ = (_np(x) for x in _geo.quat_to_euler(attitude))
+    mag_heading = _np(_magnetic_heading(field[truth], roll, pitch))
+    error = _np(_geo.angle_diff(mag_heading, _np(_geo.heading_from_quat(attitude))))
+    out = np.full(t_s.size, np.nan)
+    out[truth] = _np(_geo.angle_diff(error, float(_geo.circular_mean(error))))
+    return out
+
+
+def score_detection(
+    alignment: MocapAlignment,
+    t_s: np.ndarray,
+    field_body_uT: np.ndarray,
+    disturbed: np.ndarray,
+    threshold_deg: float = DISTURBED_DEG,
+) -> DetectionScore:
+    """Score per-sample disturbance decisions (``disturbed``, ``(T,)`` bool on ``t_s``) against the
+    capture's truth: a sample is truly disturbed where `magnetic_heading_error` exceeds
+    ``threshold_deg``."""
+    disturbed = np.asarray(disturbed, bool)
+    if disturbed.shape != np.shape(t_s):
+        raise ValueError(
+            f"score_detection: disturbed must have the shape of t_s {np.shape(t_s)}, got {disturbed.shape}"
+        )
+    if not threshold_deg > 0:
+        raise ValueError(f"score_detection: threshold_deg must be positive, got {threshold_deg}")
+    error = magnetic_heading_error(alignment, t_s, field_body_uT)
+    tested = np.isfinite(error)
+    truth = np.abs(np.degrees(error[tested])) > threshold_deg
+    flagged = disturbed[tested]
+    hits = int(np.sum(flagged & truth))
+    return DetectionScore(
+        tested=int(tested.sum()),
+        truth_frac=float(truth.mean()),
+        detected_frac=float(flagged.mean()),
+        precision=hits / int(flagged.sum()) if flagged.any() else float("nan"),
+        recall=hits / int(truth.sum()) if truth.any() else float("nan"),
     )

@@ -22,7 +22,14 @@ from pathlib import Path
 import numpy as np
 
 from pdrjax.evaluate.estimators import REFERENCE_ESTIMATORS, Estimator, WalkContext
-from pdrjax.evaluate.mocap import HeadingScore, MocapAlignment, align_mocap, pooled_rows, score_heading
+from pdrjax.evaluate.mocap import (
+    HeadingScore,
+    MocapAlignment,
+    align_mocap,
+    pooled_rows,
+    score_detection,
+    score_heading,
+)
 from pdrjax.io import TyrexReference, calibrated_gyro, load_tyrex, load_tyrex_magnetometer, tyrex_start_time
 from pdrjax.magnetics import EllipsoidFit, SphereFit, fit_ellipsoid, fit_sphere
 from pdrjax.types import Recording
@@ -179,7 +186,11 @@ def evaluate_walk(
         allow_other_day: see `pick_calibration` (default: a walk without a same-day calibration raises).
 
     Returns:
-        A `WalkEvaluation` (tidy rows, side checks, scores).
+        A `WalkEvaluation` (tidy rows, side checks, scores). The rows of an estimator that decides per
+        sample whether to use the field (`Estimate.disturbed`: pdrjax's) also score those decisions
+        against the capture (`pdrjax.evaluate.score_detection`, a field off by > 5° counts as
+        disturbed): ``mag_tested``, ``mag_truth_frac``, ``mag_detected_frac`` (the fraction not used),
+        ``mag_precision``, ``mag_recall``.
     """
     names = [estimator.name for estimator in estimators]
     if len(set(names)) != len(names):
@@ -197,7 +208,11 @@ def evaluate_walk(
         if estimate.quat is None:
             raise ValueError(f"evaluate_walk: {name} gives no attitude to score the +y axis of")
         scores[name] = score_heading(alignment, estimate.t_s, estimate.quat)
-        rows.append({"walk": reference.name, "method": name, "calib": calib_dir.name, **scores[name].row()})
+        row = {"walk": reference.name, "method": name, "calib": calib_dir.name, **scores[name].row()}
+        if estimate.disturbed is not None:
+            detection = score_detection(alignment, estimate.t_s, estimate.field_uT, estimate.disturbed)
+            row.update({f"mag_{key}": value for key, value in detection.row().items()})
+        rows.append(row)
     checks = {
         "walk": reference.name,
         "calib": calib_dir.name + (f" ({note})" if note else ""),

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from pdrjax import geometry
-from pdrjax.evaluate import PDRJAX_ESTIMATORS, GyroIntegration, PhoneOrientation, WalkContext
+from pdrjax.evaluate import PDRJAX_ESTIMATORS, Estimate, GyroIntegration, PhoneOrientation, WalkContext
 from pdrjax.evaluate import mocap as mh
 from pdrjax.evaluate import tyrex as ty
 
@@ -118,6 +118,59 @@ def test_score_rejects_bad_input(synthetic):
         mh.align_mocap(**arrays, sync="mocap")
 
 
+DIP = np.radians(60.0)
+SPAN_S = (20.0, 22.0)
+
+
+def _field_body(t, turn_deg=20.0):
+    """The field the synthetic phone measures: 48 µT at 60° dip, its horizontal part turned by
+    ``turn_deg`` about the vertical during `SPAN_S` (a disturbance of the field's direction only)."""
+    turn = np.where((t >= SPAN_S[0]) & (t < SPAN_S[1]), np.radians(turn_deg), 0.0)
+    world = 48.0 * np.stack(
+        [np.sin(turn) * np.cos(DIP), np.cos(turn) * np.cos(DIP), -np.full(t.size, np.sin(DIP))], 1
+    )
+    return np.asarray(geometry.quat_rotate(geometry.quat_conjugate(attitude(t)), world)), turn != 0
+
+
+def test_magnetic_heading_error_is_the_turn_of_the_field_and_zero_elsewhere(synthetic):
+    arrays, alignment = synthetic
+    t = arrays["t_gyro"]
+    field, span = _field_body(t)
+    error = np.degrees(mh.magnetic_heading_error(alignment, t, field))
+    tested = np.isfinite(error)
+    # Untested: before the capture's first scored frame and around the dropped frames.
+    assert not tested[t < 5.0].any() and tested.mean() > 0.8
+    outside, inside = error[tested & ~span], error[tested & span]
+    # The capture levels the field, so only the interpolation between its 60 Hz frames remains: the
+    # roll's 17 rad/s² peak acceleration gives ≤ 17 · (1/60)² / 8 ≈ 0.034° of tilt, × tan(60°) in heading.
+    assert np.ptp(outside) < 0.2
+    np.testing.assert_allclose(np.abs(inside - np.median(outside)), 20.0, atol=0.2)
+
+
+def test_score_detection_counts_hits_against_the_truth(synthetic):
+    arrays, alignment = synthetic
+    t = arrays["t_gyro"]
+    field, span = _field_body(t)
+    exact = mh.score_detection(alignment, t, field, span)
+    assert exact.precision == exact.recall == 1.0 and exact.detected_frac == pytest.approx(exact.truth_frac)
+    assert exact.truth_frac == pytest.approx(2.0 / 35.0, rel=0.05)  # 2 s of the ~35 s tested
+    everything = mh.score_detection(alignment, t, field, np.ones(t.size, bool))
+    assert everything.recall == 1.0 and everything.precision == pytest.approx(exact.truth_frac)
+    nothing = mh.score_detection(alignment, t, field, np.zeros(t.size, bool))
+    assert np.isnan(nothing.precision) and nothing.recall == 0.0 and nothing.detected_frac == 0.0
+    # A 3° turn stays under the 5° threshold: nothing truly disturbed, recall undefined.
+    small = mh.score_detection(alignment, t, _field_body(t, 3.0)[0], span)
+    assert small.truth_frac == 0.0 and np.isnan(small.recall) and small.precision == 0.0
+    with pytest.raises(ValueError, match="disturbed must have the shape"):
+        mh.score_detection(alignment, t, field, span[:10])
+    with pytest.raises(ValueError, match="field_body_uT must have shape"):
+        mh.magnetic_heading_error(alignment, t, field[:, :2])
+    with pytest.raises(ValueError, match="no sample lies between"):
+        mh.magnetic_heading_error(alignment, t[:100], field[:100])
+    with pytest.raises(ValueError, match="both disturbed and field_uT"):
+        Estimate(t, np.zeros(t.size), disturbed=span)
+
+
 def test_fit_rotation_recovers_a_rotation_from_noisy_vectors():
     rng = np.random.default_rng(0)
     source = rng.normal(size=(200, 3))
@@ -192,3 +245,10 @@ def test_pdrjax_estimators_score_beside_the_references_on_the_excerpt(tyrex):
     scored = evaluation.checks["scored_frames"]
     assert rows["pdrjax_robust"]["n"] == rows["pdrjax_no_detection"]["n"] == scored
     assert rows["pdrjax_robust"]["rmse_deg"] < 3.0 and rows["pdrjax_no_detection"]["rmse_deg"] < 6.0
+    # pdrjax's rows also score the per-sample use of the field against the capture; the references'
+    # rows have no such columns (they do not say which samples they trusted).
+    for name in ("pdrjax_robust", "pdrjax_no_detection"):
+        assert rows[name]["mag_tested"] > 0 and 0.0 <= rows[name]["mag_truth_frac"] <= 1.0
+    assert rows["pdrjax_no_detection"]["mag_detected_frac"] == 0.0  # it uses every sample
+    assert rows["pdrjax_robust"]["mag_detected_frac"] > 0.0
+    assert "mag_tested" not in rows["gyro"]
