@@ -55,11 +55,15 @@ class DisturbanceTests(eqx.Module):
 
     ``debounce_s`` (default 0: every failure counts) and ``debounce_fraction``: see the module
     docstring. Measured with ``debounce_s=0.5, debounce_fraction=0.8``: on 20 simulated walks past
-    dipoles (``experiment=disturbance_mc study.num_walks=20``) detection precision 0.28 → 0.67 and
-    recall 0.96 → 0.68 (9.8 % truly disturbed; detected 34 % → 11 %), the robust heading's RMSE
-    2.15° → 2.39°; on the two Tyrex walks (``robust_heading`` with these tests, the ``phone`` preset's
-    alignment) the robust heading 1.35° / 4.66° → 3.50° / 5.93°: trusting more of these walks' fields
-    costs the heading (the filter, not the detector, limits it), so the default stays as it was.
+    dipoles (``python experiments/run.py experiment=disturbance_mc study.num_walks=20
+    study.debounce_s=0.5 study.debounce_fraction=0.8``) detection precision 0.28 → 0.67 and recall
+    0.96 → 0.68 (9.8 % truly disturbed; detected 34 % → 11 %), the robust heading's RMSE 2.15° → 2.39°;
+    on the two Tyrex development walks (``robust_heading(..., fusion=Robust(tests=DisturbanceTests(
+    debounce_s=0.5, debounce_fraction=0.8)), alignment=<the phone preset's>)``, scored as the
+    ``tyrex_heading`` task scores) 1.35° / 4.66° → 3.50° / 5.93°; on the eight IPIN development logs
+    (``experiment=ipin_eval`` with these tests in the phone preset's `Robust`) the online scheme's
+    closed loop 4.65 → 5.60 %. Trusting more of these fields costs the heading (the filter, not the
+    detector, limits it), so the default stays as it was.
     """
 
     magnitude_tol_uT: Float[Array, ""] = number(5.0)

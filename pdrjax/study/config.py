@@ -267,8 +267,9 @@ class StudyConfig:
     magnetometer error), ``fit_names`` and ``fit_max_steps`` (fit: `PdrParams` paths and
     Levenberg–Marquardt iterations; ipin_eval: ``fit_json``, a fit's values to start from), ``sync`` and ``warmup_s`` (tyrex_heading: the capture time
     alignment scored, ``file`` or ``gyro``, and the seconds not scored after the first sample),
-    ``truth_deg`` and ``phone_gyro`` (disturbance_mc: the field turn that counts as disturbed, and a
-    phone's gyro trusted as delivered instead of the still-phase bias removal)."""
+    ``truth_deg``, ``phone_gyro``, ``debounce_s`` and ``debounce_fraction`` (disturbance_mc: the field turn
+    that counts as disturbed, a phone's gyro trusted as delivered instead of the still-phase bias removal,
+    and the detector's `pdrjax.pdr.DisturbanceTests` debounce)."""
 
     num_walks: int = 50
     seed: int = 0
@@ -289,6 +290,8 @@ class StudyConfig:
     warmup_s: float = 5.0
     truth_deg: float = 3.0
     phone_gyro: bool = False
+    debounce_s: float = 0.0
+    debounce_fraction: float = 0.5
 
 
 @dataclass

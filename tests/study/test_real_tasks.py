@@ -9,6 +9,7 @@ from _paths import DATA
 from pdrjax.evaluate import PdrjaxRobust
 from pdrjax.pdr import StillPhaseVectors
 from pdrjax.study import compose, run_task
+from pdrjax.study.disturbances import disturbance_setup
 
 IPOL = DATA / "ipol_gait_lowback"
 TYREX = DATA / "tyrex_walk_excerpt"
@@ -106,6 +107,18 @@ def test_disturbance_mc_one_short_walk(tmp_path):
     assert table["sim.disturbance_scale"][0] == 10.0
     assert not (tmp_path / "walks.partial.csv").exists()
     assert set(output.summary.columns) == {"metric", "mean", "median"}
+
+
+def test_disturbance_mc_sets_the_detector_debounce_and_checks_it():
+    base = ["experiment=disturbance_mc", "sim=tiny"]
+    _, params = disturbance_setup(compose(base))
+    assert float(params.fusion.tests.debounce_s) == 0.0  # off by default: the plain detector
+    _, params = disturbance_setup(compose([*base, "study.debounce_s=0.5", "study.debounce_fraction=0.8"]))
+    tests = params.fusion.tests
+    assert float(tests.debounce_s) == 0.5 and float(tests.debounce_fraction) == pytest.approx(0.8)
+    assert float(tests.hold_s) == 1.0  # the other thresholds stay
+    with pytest.raises(ValueError, match="debounce_fraction"):
+        disturbance_setup(compose([*base, "study.debounce_fraction=0"]))
 
 
 @pytest.mark.parametrize(
