@@ -105,7 +105,8 @@ _geo = SimpleNamespace(
 )
 _propagate = jax.jit(gyro_attitude)
 _magnetic_heading = jax.jit(magnetic_heading)
-# Magnetic heading error above which a field counts as truly disturbed: the robust filter's σ_m.
+# Magnetic heading error above which a field counts as truly disturbed: the size of indoor magnetic
+# heading errors the robust filter assumes (`HeadingFilterParams.mag_heading_std_rad`'s default).
 DISTURBED_DEG = 5.0
 
 
