@@ -163,6 +163,16 @@ def test_attitude_derivative_in_the_tilt_gain_at_zero_follows_the_loop():
     np.testing.assert_allclose(jax.jit(jax.grad(via_public))(0.0), expected, rtol=1e-10)
 
 
+@jax.jit
+def _propagated(initial, omega, dt):
+    """The attitude at each sample of rates ``omega`` (T, 3) from ``initial``: sample k before its rate."""
+
+    def step(q, w):
+        return geometry.quat_propagate(q, w, dt), q
+
+    return jax.lax.scan(step, initial, omega)[1]
+
+
 def _turning_hand(bias, seconds=30.0, fs=50.0, seed=0):
     """A phone held in a hand that slowly turns (rates of 0.02–0.05 rad/s about every axis), with a
     gyro ``bias`` and white noise on all three sensors: (gyr, acc, field) in the body frame."""
@@ -172,11 +182,7 @@ def _turning_hand(bias, seconds=30.0, fs=50.0, seed=0):
         [0.05 * np.sin(0.3 * t), 0.03 * np.cos(0.2 * t + 1.0), 0.02 + 0.02 * np.sin(0.1 * t)], -1
     )
     truth = geometry.quat_from_euler(0.3, -0.4, 1.0)
-    attitudes = []
-    for w in omega:
-        attitudes.append(truth)
-        truth = geometry.quat_propagate(truth, jnp.asarray(w), 1.0 / fs)
-    to_body = geometry.quat_conjugate(jnp.stack(attitudes))
+    to_body = geometry.quat_conjugate(_propagated(truth, jnp.asarray(omega), 1.0 / fs))
     acc = geometry.quat_rotate(to_body, jnp.array([0.0, 0.0, G])) + 0.05 * rng.standard_normal((t.size, 3))
     field = geometry.quat_rotate(to_body, jnp.array([0.0, 20.0, -40.0])) + 0.5 * rng.standard_normal(
         (t.size, 3)
