@@ -35,6 +35,7 @@ from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
 from pdrjax import geometry
 from pdrjax.params import number, require
+from pdrjax.pdr.filtering import window_sums
 from pdrjax.pdr.heading import magnetic_heading
 
 __all__ = ["REASONS", "Disturbance", "DisturbanceTests", "body_geometry", "detect_disturbance", "inclination"]
@@ -226,8 +227,7 @@ def _detect(
     # Debounce: a failure counts once failures fill `debounce_fraction` of the last `debounce_s`
     # (causal); isolated alarms of a noisy test then neither flag a sample nor start a hold.
     window = jnp.maximum(jnp.round(jnp.asarray(tests.debounce_s, dtype) * fs), 1).astype(index.dtype)
-    failures = jnp.concatenate([jnp.zeros(1, index.dtype), jnp.cumsum(any_failed.astype(index.dtype))])
-    recent = failures[index + 1] - failures[jnp.maximum(index + 1 - window, 0)]
+    recent = window_sums(any_failed.astype(index.dtype))(index + 1 - window, index + 1)
     filled = jnp.minimum(index + 1, window).astype(dtype) * jnp.asarray(tests.debounce_fraction, dtype)
     persistent = recent.astype(dtype) >= filled
     any_failed = any_failed & persistent

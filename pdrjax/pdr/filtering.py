@@ -1,4 +1,5 @@
-"""Zero-phase low-pass filtering of sensor signals (second-order Butterworth, forward-backward)."""
+"""Zero-phase low-pass filtering of sensor signals (second-order Butterworth, forward-backward), and sums
+of a signal over many sample windows from one cumulative sum (`window_sums`)."""
 
 from __future__ import annotations
 
@@ -6,9 +7,21 @@ import math
 
 import jax
 import jax.numpy as jnp
-from jaxtyping import Array, ArrayLike, Float
+from jaxtyping import Array, ArrayLike, Float, Int
 
-__all__ = ["butter2_lowpass", "filtfilt"]
+__all__ = ["butter2_lowpass", "filtfilt", "window_sums"]
+
+
+def window_sums(x: Array):
+    """``sums(start, stop)`` = ``Σ x[start_k : stop_k]`` along the first axis for every k (indices clipped
+    to the series), from one cumulative sum of ``x`` however many windows are read."""
+    num = x.shape[0]
+    total = jnp.concatenate([jnp.zeros_like(x[:1]), jnp.cumsum(x, axis=0)])
+
+    def sums(start: Int[Array, " K"], stop: Int[Array, " K"]) -> Array:
+        return total[jnp.clip(stop, 0, num)] - total[jnp.clip(start, 0, num)]
+
+    return sums
 
 
 def butter2_lowpass(cutoff_hz: Float[ArrayLike, ""], fs: Float[ArrayLike, ""]) -> tuple[Array, Array]:

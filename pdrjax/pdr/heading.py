@@ -21,6 +21,7 @@ from jaxtyping import Array, ArrayLike, Bool, Float, Int
 from pdrjax import geometry
 from pdrjax._platform import is_traced
 from pdrjax.params import number, require
+from pdrjax.pdr.filtering import window_sums
 
 __all__ = [
     "GYRO_BIAS_SOURCES",
@@ -200,18 +201,6 @@ class FactoryCalibrated(GyroBiasSource):
         return jnp.zeros(gyr.shape[-1:], gyr.dtype)
 
 
-def _window_sums(x: Array):
-    """``sums(start, stop)`` = ``Σ x[start_k : stop_k]`` for every k (indices clipped to the series), from
-    one cumulative sum of ``x`` however many windows are read."""
-    num = x.shape[0]
-    total = jnp.concatenate([jnp.zeros_like(x[:1]), jnp.cumsum(x, axis=0)])
-
-    def sums(start: Int[Array, " T"], stop: Int[Array, " T"]) -> Array:
-        return total[jnp.clip(stop, 0, num)] - total[jnp.clip(start, 0, num)]
-
-    return sums
-
-
 class StillPhaseVectors(GyroBiasSource):
     """The bias that makes the gyro's rotation over the still phase match the rotation of the two
     vectors measured there: gravity (the specific force) and the calibrated magnetic field.
@@ -252,19 +241,19 @@ class StillPhaseVectors(GyroBiasSource):
         half = jnp.maximum(jnp.round(0.5 * self.endpoint_s * fs), 0).astype(index.dtype)
         first, last = index - half, index + width + half + 1  # the samples a window reads
         inside = (first >= 0) & (last <= gyr.shape[0])
-        inside = inside & (_window_sums(still.astype(index.dtype))(first, last) == last - first)
+        inside = inside & (window_sums(still.astype(index.dtype))(first, last) == last - first)
         weight = inside.astype(dtype)[:, None]
         ends = (2 * half + 1).astype(dtype)
         normal, rhs = jnp.zeros((3, 3), dtype), jnp.zeros(3, dtype)
         for vector in (acc, field_body):
             norm = jnp.linalg.norm(vector, axis=-1, keepdims=True)
             unit = vector / jnp.where(norm > 0, norm, 1.0)
-            unit_sums = _window_sums(unit)
+            unit_sums = window_sums(unit)
             change = (
                 unit_sums(index + width - half, index + width + half + 1)
                 - unit_sums(index - half, index + half + 1)
             ) / ends
-            y = change + _window_sums(jnp.cross(gyr, unit))(index, index + width) / fs
+            y = change + window_sums(jnp.cross(gyr, unit))(index, index + width) / fs
             m = unit_sums(index, index + width) / fs * weight
             # Normal equations of y = −[m]× b: Σ (|m|² I − m mᵀ) b = Σ m × y.
             normal = normal + jnp.sum(m * m) * jnp.eye(3, dtype=dtype) - m.T @ m

@@ -26,7 +26,7 @@ from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
 from pdrjax._platform import is_traced
 from pdrjax.params import number, require
-from pdrjax.pdr.filtering import butter2_lowpass, filtfilt
+from pdrjax.pdr.filtering import butter2_lowpass, filtfilt, window_sums
 from pdrjax.pdr.relaxation import gate
 
 __all__ = ["THRESHOLD_MODES", "StepDetection", "Steps", "detect_steps", "step_signal"]
@@ -60,12 +60,9 @@ class Steps(eqx.Module):
 def _moving_mean(x: Array, half_width: Array, valid: Array) -> Array:
     """Centred moving mean over ``±half_width`` samples of the valid samples (a traced width)."""
     weights = valid.astype(x.dtype)
-    csum = jnp.concatenate([jnp.zeros(1, x.dtype), jnp.cumsum(x * weights)])
-    ccount = jnp.concatenate([jnp.zeros(1, x.dtype), jnp.cumsum(weights)])
     k = jnp.arange(x.shape[0], dtype=half_width.dtype)
-    lo = jnp.clip(k - half_width, 0, x.shape[0])
-    hi = jnp.clip(k + half_width + 1, 0, x.shape[0])
-    return (csum[hi] - csum[lo]) / jnp.maximum(ccount[hi] - ccount[lo], 1.0)
+    lo, hi = k - half_width, k + half_width + 1
+    return window_sums(x * weights)(lo, hi) / jnp.maximum(window_sums(weights)(lo, hi), 1.0)
 
 
 def step_signal(

@@ -51,6 +51,7 @@ from pdrjax import geometry
 from pdrjax._platform import stack_last
 from pdrjax.geometry import angle_diff, wrap_angle
 from pdrjax.params import number, require
+from pdrjax.pdr.filtering import window_sums
 
 __all__ = ["StepAxes", "WalkingDirection", "step_axes"]
 
@@ -71,13 +72,6 @@ class StepAxes(eqx.Module):
     anisotropy: Float[Array, " S"]
     misalignment_rad: Float[Array, " S"]
     turn_rad: Float[Array, " S"]
-
-
-def _window_sums(values: Array, lo: Array, hi: Array) -> Array:
-    """Sums of ``values`` ``(T, C)`` over the sample ranges ``[lo, hi)`` ``(S,)`` (clipped to [0, T])."""
-    csum = jnp.concatenate([jnp.zeros((1, values.shape[1]), values.dtype), jnp.cumsum(values, axis=0)])
-    size = values.shape[0]
-    return csum[jnp.clip(hi, 0, size)] - csum[jnp.clip(lo, 0, size)]
 
 
 def step_axes(
@@ -137,7 +131,7 @@ def step_axes(
     index = jnp.asarray(step_index)
     half = jnp.maximum(jnp.round(half_window_s * fs).astype(index.dtype), 1)
     n, sr, sf, srr, sff, srf, srise, sfrise, s_rise = jnp.unstack(
-        _window_sums(columns, index - half, index + half), axis=-1
+        window_sums(columns)(index - half, index + half), axis=-1
     )
     count = jnp.maximum(n, 1.0)
     mean_r, mean_f = sr / count, sf / count
@@ -226,7 +220,7 @@ class WalkingDirection(eqx.Module):
         size = step_mask.shape[0]
         position = jnp.arange(size)
         half = self.window_steps // 2
-        centred = _window_sums(phasor, position - half, position - half + self.window_steps)
+        centred = window_sums(phasor)(position - half, position - half + self.window_steps)
         averaged = jnp.arctan2(centred[:, 1], centred[:, 0])
         first = jnp.cumsum(step_mask.astype(jnp.int32)) <= 2 * self.window_steps
         start = jnp.sum(jnp.where((first & step_mask)[:, None], phasor, 0.0), axis=0)
