@@ -301,7 +301,7 @@ class PdrjaxRobust:
         return Estimate.from_quat(
             np.asarray(recording.t),
             np.asarray(out.attitude),
-            disturbed=np.asarray(out.disturbance.disturbed | ~out.track.used),
+            disturbed=~np.asarray(out.track.used),  # the filter uses only what the detector trusts
             field_uT=np.asarray(out.field_uT),
         )
 

@@ -58,7 +58,8 @@ import numpy as np
 
 from pdrjax import geometry
 from pdrjax.io.streams import resample
-from pdrjax.pdr.heading import gyro_attitude, magnetic_heading
+from pdrjax.pdr.disturbance import body_geometry
+from pdrjax.pdr.heading import gyro_attitude
 
 __all__ = [
     "DetectionScore",
@@ -98,13 +99,12 @@ _geo = SimpleNamespace(
             "quat_multiply",
             "quat_rotate",
             "quat_slerp",
-            "quat_to_euler",
             "quat_to_rotvec",
         )
     }
 )
 _propagate = jax.jit(gyro_attitude)
-_magnetic_heading = jax.jit(magnetic_heading)
+_body_geometry = jax.jit(body_geometry)
 # Magnetic heading error above which a field counts as truly disturbed: the size of indoor magnetic
 # heading errors the robust filter assumes (`HeadingFilterParams.mag_heading_std_rad`'s default).
 DISTURBED_DEG = 5.0
@@ -261,11 +261,17 @@ def _check_rows(x: np.ndarray, t: np.ndarray, name: str, function: str, width=(3
         )
 
 
-def _quat_at(t_new: np.ndarray, t: np.ndarray, quat: np.ndarray) -> np.ndarray:
-    """Attitudes ``(N, 4)`` at ``t_new`` by slerp between the bracketing samples (held at the ends)."""
+def _bracket(t_new: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """For each of ``t_new`` (clipped to ``t``'s span) the index i of the samples ``t[i], t[i + 1]`` around
+    it and its fraction of the way between them."""
     tc = np.clip(t_new, t[0], t[-1])
     i = np.clip(np.searchsorted(t, tc, side="right") - 1, 0, t.size - 2)
-    u = (tc - t[i]) / (t[i + 1] - t[i])
+    return i, (tc - t[i]) / (t[i + 1] - t[i])
+
+
+def _quat_at(t_new: np.ndarray, t: np.ndarray, quat: np.ndarray) -> np.ndarray:
+    """Attitudes ``(N, 4)`` at ``t_new`` by slerp between the bracketing samples (held at the ends)."""
+    i, u = _bracket(t_new, t)
     return _np(_geo.quat_slerp(quat[i], quat[i + 1], u))
 
 
@@ -693,15 +699,14 @@ def magnetic_heading_error(
     _check_times(t_s, "t_s", "magnetic_heading_error")
     _check_rows(field, t_s, "field_body_uT", "magnetic_heading_error")
     frames = alignment.t_s
-    i = np.clip(np.searchsorted(frames, t_s, side="right") - 1, 0, frames.size - 2)
+    i, _ = _bracket(t_s, frames)
     truth = alignment.scored[i] & alignment.scored[i + 1] & (t_s >= frames[0]) & (t_s <= frames[-1])
     if not truth.any():
         raise ValueError("magnetic_heading_error: no sample lies between two scored capture frames")
     quat = np.where(np.isfinite(alignment.quat_ref), alignment.quat_ref, np.array([1.0, 0.0, 0.0, 0.0]))
     attitude = _quat_at(t_s[truth], frames, quat)
-    roll, pitch, _ = (_np(x) for x in _geo.quat_to_euler(attitude))
-    mag_heading = _np(_magnetic_heading(field[truth], roll, pitch))
-    error = _np(_geo.angle_diff(mag_heading, _np(_geo.heading_from_quat(attitude))))
+    _, mag_heading, heading = _body_geometry(field[truth], attitude)
+    error = _np(_geo.angle_diff(mag_heading, heading))
     out = np.full(t_s.size, np.nan)
     out[truth] = _np(_geo.angle_diff(error, float(_geo.circular_mean(error))))
     return out
