@@ -26,8 +26,10 @@ fusion:
 # sphere of the data's own radius (a MAP fit, pdrjax.magnetics.SpherePrior) instead of running away.
 calibration:
   prior: sphere
-# A phone turned in the hand (portrait to landscape, turned round) turns the device heading while the
-# walker goes straight on: the steps' acceleration axis tells the two apart (pdrjax.pdr.WalkingDirection;
-# a walk in one pose is left exactly as it was).
+# A phone turned in the hand (portrait to landscape, turned round, or slowly by the hand) turns the
+# device heading while the walker goes straight on: the steps' acceleration axis tells the two apart
+# (pdrjax.pdr.WalkingDirection), followed continuously (mode: pose_changes corrects only turns of more
+# than 60 deg and leaves a walk in one pose exactly as it was).
 walking_direction:
   enabled: true
+  mode: continuous

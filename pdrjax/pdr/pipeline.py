@@ -151,8 +151,8 @@ def phone_params() -> PdrParams:
     of gravity and the field over the still phase (`StillPhaseVectors`), gravity-aided tilt (gain 0.1),
     a sphere prior on the hand-waved calibration, a 0.6 m/s² step threshold, Weinberg's p = 1/4 with
     τ = 0.45, the disturbance-aware heading (`Robust`), the IPIN 2023 site's declination (≈ +4°,
-    Nuremberg; set ``alignment.declination_rad`` for another site) and the pose-change correction of
-    the walking direction (`WalkingDirection`)."""
+    Nuremberg; set ``alignment.declination_rad`` for another site) and the walking direction
+    followed continuously from the steps' acceleration (`WalkingDirection`, ``mode="continuous"``)."""
     return PdrParams(
         steps=StepDetection(threshold_mps2=0.6),
         length=Power(tau=0.45, exponent=0.25),
@@ -161,7 +161,7 @@ def phone_params() -> PdrParams:
             gyro_bias=StillPhaseVectors(), tilt_gain=0.1, declination_rad=0.06981317007977318
         ),
         calibration=Calibration(prior=SpherePrior()),
-        walking_direction=WalkingDirection(enabled=True),
+        walking_direction=WalkingDirection(enabled=True, mode="continuous"),
     )
 
 

@@ -24,10 +24,23 @@ along the device heading turns with it. `WalkingDirection` finds such pose chang
    departs from it by more than ``threshold_rad`` on ``persist_steps`` steps in a row (from the first
    of those steps on). A turn of the walker turns the device and the step axis together and leaves
    ``m`` alone, so turns do not trigger it (steps whose window turns the device by more than
-   ``max_turn_rad``, a turn on the spot or the pose change itself, are left out of the averages); a walk
+   ``max_turn_rad``, a turn on the spot or the pose change itself, are left out of the averages, and so
+   are steps more than ``max_step_gap_s`` from either neighbour: a pause, shuffling on the spot); a walk
    in one pose keeps ``δ = 0`` and the pipeline's result is the same as without it. Each pose found
    this way then gets the mean misalignment of all its steps, against that of the first pose (the walk
    is processed offline, so a pose's correction uses the whole of it).
+
+**Continuous mode** (``mode="continuous"``, the phone preset's): ``δ`` is the averaged misalignment of
+step 2 itself at every step, held through the steps a turn leaves out. A hand does not hold a phone at
+one angle for minutes: on the IPIN 2023 development log ``Trial03_repetition03`` the device heading of
+every method, the phone's own AHRS included, departs from the landmark bearings by up to −27° while the
+misalignment rises by 13–26° over the same segments; no pose change in the sense above, a slow turn of
+the phone in the hand. Following it changes the eight logs' mean closed loop of the online scheme from
+4.65 % to 3.35 % and that of the phone's AHRS walked on the same steps (which gets the same correction)
+from 7.61 % to 6.69 %, Trial03_repetition03's from 14.46 % to 4.71 % (``python experiments/run.py
+experiment=ipin_eval data.path=DIR``, against ``pdr.walking_direction.mode=pose_changes``). It is not
+exact on a walk in one pose: the step-axis estimate's own noise (a few degrees over ``window_steps``
+steps) enters the heading.
 
 The walking heading is the fused device heading plus ``δ``. Limits: a pose change smaller than the
 threshold is not seen; one made while the walker also turns sharply is found a few steps late; poses in
@@ -53,7 +66,10 @@ from pdrjax.geometry import angle_diff, wrap_angle
 from pdrjax.params import number, require
 from pdrjax.pdr.filtering import window_sums
 
-__all__ = ["StepAxes", "WalkingDirection", "step_axes"]
+__all__ = ["StepAxes", "WalkingDirection", "step_axes", "walking_steps"]
+
+MODES = ("pose_changes", "continuous")
+"""`WalkingDirection.mode`s."""
 
 
 class StepAxes(eqx.Module):
@@ -157,36 +173,63 @@ def step_axes(
     )
 
 
+def walking_steps(
+    step_index: Int[ArrayLike, " S"], step_mask: Bool[ArrayLike, " S"], max_gap: Float[ArrayLike, ""]
+) -> Bool[Array, " S"]:
+    """The real steps inside a run of walking: within ``max_gap`` samples of the previous and of the
+    next real step (the first and last step of the walk need only the one neighbour they have; a lone
+    step is none). ``step_mask`` marks a prefix of real steps, as `pdrjax.pdr.Steps`' does."""
+    index, step_mask = jnp.asarray(step_index), jnp.asarray(step_mask)
+    max_gap = jnp.asarray(max_gap, float)
+    gap_before = (index - jnp.roll(index, 1)).astype(max_gap.dtype)
+    gap_after = (jnp.roll(index, -1) - index).astype(max_gap.dtype)
+    has_previous = jnp.concatenate([jnp.zeros(1, bool), step_mask[:-1]])
+    has_next = jnp.concatenate([step_mask[1:], jnp.zeros(1, bool)])
+    close_previous = ~has_previous | (gap_before <= max_gap)
+    close_next = ~has_next | (gap_after <= max_gap)
+    return step_mask & (has_previous | has_next) & close_previous & close_next
+
+
 class WalkingDirection(eqx.Module):
     """Pose-change correction of the heading for a hand-held phone (module docstring).
 
     Attributes:
         enabled: apply it (static; the paper's waist-mounted preset does not, the phone preset does).
+        mode: ``"pose_changes"`` (static, default): ``δ`` changes only at pose changes (steps 3 of the
+            module docstring), a walk in one pose is left exactly as it was; ``"continuous"``: ``δ`` is
+            the averaged misalignment at every step (a hand that slowly turns the phone).
         window_steps: steps in the centred average of the misalignment (static).
         persist_steps: consecutive steps the average must depart for a pose change (static).
         threshold_rad: the departure that counts, rad (default 60°: a phone turned from portrait to
             landscape turns by 90°).
         max_turn_rad: steps whose window turns the device by more are left out (default 30°).
+        max_step_gap_s: steps further than this from the previous or the next step are left out
+            (default 1 s, about twice a walking step's period: isolated steps do not show the walking
+            direction; on one IPIN development log a pause of 20 s with four of them read 90–170° off).
         half_window_s, lag_s: `step_axes`' windows.
     """
 
     enabled: bool = eqx.field(static=True, default=False)
+    mode: str = eqx.field(static=True, default="pose_changes")
     window_steps: int = eqx.field(static=True, default=8)
     persist_steps: int = eqx.field(static=True, default=4)
     threshold_rad: Float[Array, ""] = number(math.pi / 3)
     max_turn_rad: Float[Array, ""] = number(math.pi / 6)
+    max_step_gap_s: Float[Array, ""] = number(1.0)
     half_window_s: Float[Array, ""] = number(0.6)
     lag_s: Float[Array, ""] = number(0.12)
 
     def __check_init__(self):
         if not isinstance(self.enabled, bool):
             raise TypeError(f"WalkingDirection: enabled must be a bool, got {self.enabled!r}")
+        if self.mode not in MODES:
+            raise ValueError(f"WalkingDirection: mode must be one of {MODES}, got {self.mode!r}")
         for name in ("window_steps", "persist_steps"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"WalkingDirection: {name} must be an integer ≥ 1, got {value!r}")
         require(self, "threshold_rad", lambda v: (v > 0) & (v < math.pi), "in (0, π) rad")
-        for name in ("max_turn_rad", "half_window_s", "lag_s"):
+        for name in ("max_turn_rad", "max_step_gap_s", "half_window_s", "lag_s"):
             require(self, name, lambda v: v > 0, "positive")
 
     def correction(
@@ -199,7 +242,8 @@ class WalkingDirection(eqx.Module):
         valid: Bool[ArrayLike, " T"],
     ) -> Float[Array, " S"]:
         """``δ`` per step, rad: add it to the device heading for the walking direction (zeros when not
-        ``enabled``). Piecewise constant, so its derivative is zero: it never carries a gradient."""
+        ``enabled``). Made from stop-gradient step axes and constant between steps: it never carries a
+        gradient."""
         step_mask = jnp.asarray(step_mask)
         dtype = jnp.asarray(acc).dtype
         if not self.enabled:
@@ -215,7 +259,9 @@ class WalkingDirection(eqx.Module):
             lag_s=self.lag_s,
         )
         axes = jax.tree.map(jax.lax.stop_gradient, axes)
-        weight = jnp.where(jnp.abs(axes.turn_rad) <= self.max_turn_rad, axes.anisotropy, 0.0)
+        walking = walking_steps(step_index, step_mask, jnp.asarray(fs, dtype) * self.max_step_gap_s)
+        regular = walking & (jnp.abs(axes.turn_rad) <= self.max_turn_rad)
+        weight = jnp.where(regular, axes.anisotropy, 0.0)
         phasor = stack_last(weight * jnp.cos(axes.misalignment_rad), weight * jnp.sin(axes.misalignment_rad))
         size = step_mask.shape[0]
         position = jnp.arange(size)
@@ -226,6 +272,11 @@ class WalkingDirection(eqx.Module):
         start = jnp.sum(jnp.where((first & step_mask)[:, None], phasor, 0.0), axis=0)
         relative = angle_diff(averaged, jnp.arctan2(start[1], start[0]))
         usable = step_mask & (jnp.hypot(centred[:, 0], centred[:, 1]) > 0)
+        if self.mode == "continuous":
+            # Steps whose whole window a turn left out keep the last usable average (0 before the first).
+            last = jax.lax.cummax(jnp.where(usable, position, -1))
+            held = jnp.where(last >= 0, relative[jnp.clip(last, 0)], 0.0)
+            return jnp.where(step_mask, held, 0.0)
         # Look ahead over the next persist_steps averages (padding never confirms a change).
         ahead = position[:, None] + jnp.arange(self.persist_steps)[None, :]
         inside = ahead < size

@@ -215,14 +215,16 @@ class CalibrationConfig:
 
 @dataclass
 class WalkingDirectionConfig:
-    """`WalkingDirection` fields: ``enabled`` (the phone preset's pose-change correction of the heading)
-    and its detection settings."""
+    """`WalkingDirection` fields: ``enabled`` (the phone preset's walking-direction correction of the
+    heading), ``mode`` (``pose_changes`` or ``continuous``) and its detection settings."""
 
     enabled: bool = _default(WalkingDirection, "enabled")
+    mode: str = _default(WalkingDirection, "mode")
     window_steps: int = _default(WalkingDirection, "window_steps")
     persist_steps: int = _default(WalkingDirection, "persist_steps")
     threshold_rad: float = _default(WalkingDirection, "threshold_rad")
     max_turn_rad: float = _default(WalkingDirection, "max_turn_rad")
+    max_step_gap_s: float = _default(WalkingDirection, "max_step_gap_s")
     half_window_s: float = _default(WalkingDirection, "half_window_s")
     lag_s: float = _default(WalkingDirection, "lag_s")
 

@@ -120,7 +120,8 @@ def evaluate_ipin(
     progress: bool = True,
 ) -> pd.DataFrame:
     """One row per log × method (pdrjax's ``schemes`` and ``phone_ahrs``, which walks the same steps);
-    ``pose_changes`` counts the changes of the walking direction's pose correction (`WalkingDirection`)."""
+    ``pose_correction_deg`` is the largest walking-direction correction of the walk (`WalkingDirection`:
+    0 where the ``pose_changes`` mode found no pose change)."""
     rows = []
     for number, path in enumerate(paths):
         recording, reference = load_ipin(path, fs=fs)
@@ -139,7 +140,7 @@ def evaluate_ipin(
         for method, result in results.items():
             mask = np.asarray(result.steps.mask)
             distance = float(np.asarray(result.lengths_m)[mask].sum())
-            correction = np.concatenate([[0.0], np.asarray(result.pose_correction_rad)[mask]])
+            correction = np.asarray(result.pose_correction_rad)[mask]
             estimate = track_at_landmarks(result, recording, reference.landmark_t_s)
             scores = score_landmarks(estimate, reference.landmarks_en_m, distance)
             rows.append(
@@ -148,7 +149,7 @@ def evaluate_ipin(
                     "method": method,
                     "fit_ok": bool(result.fit.ok),
                     "num_steps": int(mask.sum()),
-                    "pose_changes": int(np.count_nonzero(np.diff(correction))),
+                    "pose_correction_deg": float(np.degrees(np.max(np.abs(correction), initial=0.0))),
                     **scores.__dict__,
                 }
             )
@@ -188,8 +189,8 @@ def ipin_eval_task(config: Config, out_dir: Path, *, progress: bool = True) -> T
         )
 
     def summarise(table: pd.DataFrame):
-        # Results written before the pose correction existed have no pose_changes column.
-        columns = [c for c in ("log", "method", "num_steps", "pose_changes", *SCORES) if c in table]
+        # Results written by earlier versions have no pose_correction_deg column.
+        columns = [c for c in ("log", "method", "num_steps", "pose_correction_deg", *SCORES) if c in table]
         per_log = frame_markdown(table[columns])
         return _mean_by_method(table), summary_table(table) + "\nper log:\n\n" + per_log
 

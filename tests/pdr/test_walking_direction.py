@@ -12,16 +12,25 @@ from _motion import short_session
 from pdrjax import geometry
 from pdrjax.pdr import PdrParams, WalkingDirection, run, run_smooth, step_axes
 from pdrjax.pdr.pipeline import _detect, _prepare
+from pdrjax.pdr.walking_direction import walking_steps
 from pdrjax.sim import simulate
 
 ON = PdrParams(walking_direction=WalkingDirection(enabled=True))
+CONTINUOUS = PdrParams(walking_direction=WalkingDirection(enabled=True, mode="continuous"))
 
 
-def _session(changes=(), seed=0):
+def _session(changes=(), seed=0, change_s=None):
     scenario = short_session()
     if changes:
         scenario = eqx.tree_at(lambda s: s.pose_changes, scenario, jnp.asarray(changes, jnp.float32))
+    if change_s is not None:
+        scenario = eqx.tree_at(lambda s: s.pose_change_s, scenario, change_s)
     return simulate(scenario, key=jax.random.PRNGKey(seed))
+
+
+def _walk_times(recording, result):
+    mask = np.asarray(result.steps.mask)
+    return np.asarray(result.steps.times)[mask] - float(recording.t[np.argmax(np.asarray(recording.walk))])
 
 
 def _axes(recording, params=ON):
@@ -111,14 +120,66 @@ def test_a_turn_smaller_than_the_threshold_is_not_a_pose_change():
     assert np.all(np.asarray(run(recording, ON, "initial").pose_correction_rad) == 0)
 
 
-def test_it_runs_under_vmap_over_walks():
+@pytest.mark.parametrize("params", [ON, CONTINUOUS], ids=["pose_changes", "continuous"])
+def test_it_runs_under_vmap_over_walks(params):
     sessions = [_session([[30.0, math.pi / 2]], seed=s)[0] for s in (0, 1)]
     batch = jax.tree.map(lambda *x: jnp.stack(x), *sessions)
-    batched = jax.vmap(lambda r: run(r, ON, "gyro_only").pose_correction_rad)(batch)
+    batched = jax.vmap(lambda r: run(r, params, "gyro_only").pose_correction_rad)(batch)
     for row, recording in zip(np.asarray(batched), sessions, strict=True):
         np.testing.assert_allclose(
-            row, np.asarray(run(recording, ON, "gyro_only").pose_correction_rad), atol=1e-5
+            row, np.asarray(run(recording, params, "gyro_only").pose_correction_rad), atol=1e-5
         )
+
+
+def test_continuous_mode_follows_a_slow_turn_in_the_hand_that_pose_changes_miss():
+    # 35° over 15 s: below the 60° pose-change threshold, and never a jump.
+    recording, truth = _session([[20.0, math.radians(35)]], change_s=15.0)
+    pose, continuous = run(recording, ON, "initial"), run(recording, CONTINUOUS, "initial")
+    off = run(recording, PdrParams(), "initial")
+    assert np.all(np.asarray(pose.pose_correction_rad) == 0)
+    correction = np.asarray(continuous.pose_correction_rad)[np.asarray(continuous.steps.mask)]
+    times = _walk_times(recording, continuous)
+    # About 0 before the hand turns, about −35° once it has: within 10° at every step (the step axis's
+    # noise), within 6° on average (the pose_changes mode leaves all 35°).
+    assert np.all(np.abs(correction[times < 15.0]) < math.radians(10))
+    after = correction[times > 40.0] + math.radians(35)
+    assert np.all(np.abs(after) < math.radians(10)) and abs(np.mean(after)) < math.radians(6)
+    assert _end_error_m(recording, truth, continuous) < 0.5 * _end_error_m(recording, truth, off)
+
+
+def test_continuous_mode_also_corrects_a_pose_change_and_agrees_with_the_relaxed_pipeline():
+    recording, truth = _session([[30.0, math.pi / 2]])
+    exact = run(recording, CONTINUOUS, "initial")
+    correction = np.asarray(exact.pose_correction_rad)[np.asarray(exact.steps.mask)]
+    after = np.asarray(geometry.angle_diff(correction[_walk_times(recording, exact) > 36.0], -math.pi / 2))
+    assert np.all(np.abs(after) < math.radians(10))
+    assert _end_error_m(recording, truth, exact) < 0.25 * _end_error_m(
+        recording, truth, run(recording, PdrParams(), "initial")
+    )
+    smooth = run_smooth(recording, CONTINUOUS.hardened(), "initial")
+    np.testing.assert_allclose(
+        np.asarray(smooth.positions_m[-1]),
+        np.asarray(exact.positions_m[int(exact.steps.num_steps) - 1]),
+        atol=1e-3,
+    )
+
+
+def test_continuous_mode_on_a_walk_in_one_pose_adds_only_the_step_axis_noise():
+    # Not exact, unlike the pose_changes mode: the averaged step axis wanders by a few degrees (on this
+    # walk it moves the end point by 2.3 m of the 10.5 m the initial scheme is off anyway).
+    recording, _ = _session()
+    correction = np.asarray(run(recording, CONTINUOUS, "initial").pose_correction_rad)
+    assert np.all(np.abs(correction) < math.radians(10)) and np.any(correction != 0)
+
+
+def test_isolated_steps_do_not_count_as_walking():
+    # At 50 Hz, a step every 0.5 s, a pause of 8 s with one lone step, walking again; then padding. The
+    # steps either side of the pause have only one close neighbour: out too.
+    index = jnp.asarray([0, 25, 50, 75, 275, 475, 500, 525, 550, 0, 0])
+    mask = jnp.asarray([True] * 9 + [False] * 2)
+    walking = np.asarray(walking_steps(index, mask, 50.0 * 1.0))
+    np.testing.assert_array_equal(walking, [1, 1, 1, 0, 0, 0, 1, 1, 1, 0, 0])
+    assert not np.asarray(walking_steps(jnp.asarray([10, 0]), jnp.asarray([True, False]), 50.0)).any()
 
 
 @pytest.mark.parametrize(
@@ -130,6 +191,8 @@ def test_it_runs_under_vmap_over_walks():
         ("max_turn_rad", -1.0, "max_turn_rad must be positive"),
         ("half_window_s", 0.0, "half_window_s must be positive"),
         ("lag_s", -0.1, "lag_s must be positive"),
+        ("max_step_gap_s", 0.0, "max_step_gap_s must be positive"),
+        ("mode", "smooth", r"mode must be one of \('pose_changes', 'continuous'\), got 'smooth'"),
     ],
 )
 def test_bad_settings_are_named(field, value, message):

@@ -116,8 +116,8 @@ def test_ipin_eval_on_the_vendored_logs_and_a_rerun_loads_it(tmp_path):
     assert np.isfinite(scores).all()
     # Every method walks the same steps of a log; the preset's τ puts the distance within 10 % of the path.
     assert (frame.groupby("log").num_steps.nunique() == 1).all()
-    # Texting pose throughout: the walking direction's pose correction never fires on these logs.
-    assert (frame.pose_changes == 0).all()
+    # Texting pose throughout: the hand turns the phone by less than a pose change (60°) on these logs.
+    assert (frame.pose_correction_deg < 45.0).all() and (frame.pose_correction_deg > 0.0).all()
     assert (abs(frame.distance_m / frame.path_length_m - 1) < 0.1).all()
     # Loops of 102 and 112 m: every heading source keeps the aligned track within 10 m RMS of the landmarks.
     assert (frame.aligned_rmse_m < 10.0).all()
