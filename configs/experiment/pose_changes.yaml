@@ -3,7 +3,7 @@
 # walk and back 150 s in (sim.pose_changes: rows of (time into the walk s, turn rad)), while the walker
 # goes on around the lap. With pdr.walking_direction.enabled the heading follows the walking direction
 # the steps' acceleration shows (pdrjax.pdr.WalkingDirection); compare with
-# pdr.walking_direction.enabled=false.
+# pdr.walking_direction.enabled=false, and pdr.walking_direction.mode=continuous (the phone preset's).
 experiment:
   name: pose_changes
   description: "Pose changes of the sensor during the walk, with and without the walking-direction correction."

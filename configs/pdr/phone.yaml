@@ -19,7 +19,8 @@ alignment:
   declination_rad: 0.06981317007977318
 # The disturbance-aware heading (pdrjax.pdr.Robust) for every scheme: indoors the field is disturbed
 # most of the walk, and Eq. 33 lets it in (online 7.9 % closed loop on the IPIN development logs with
-# Eq. 33, 4.7 % with this; pdr.fusion.rule=eq33 to fit or compare Eq. 33's weights).
+# Eq. 33, 4.7 % with this, both with walking_direction.mode=pose_changes; pdr.fusion.rule=eq33 to fit or
+# compare Eq. 33's weights).
 fusion:
   rule: robust
 # Hand-waved calibrations see a field that drifts near the body: the ellipsoid fit is held near a
