@@ -30,8 +30,8 @@ along the device heading turns with it. `WalkingDirection` finds such pose chang
    this way then gets the mean misalignment of all its steps, against that of the first pose (the walk
    is processed offline, so a pose's correction uses the whole of it).
 
-**Continuous mode** (``mode="continuous"``, the phone preset's): ``δ`` is the averaged misalignment of
-step 2 itself at every step, held through the steps a turn leaves out. A hand does not hold a phone at
+**Continuous mode** (``mode="continuous"``, the phone preset's): ``δ`` is step 2's averaged
+misalignment (against the start) at every step, held through the steps whose window was left out. A hand does not hold a phone at
 one angle for minutes: on the IPIN 2023 development log ``Trial03_repetition03`` the device heading of
 every method, the phone's own AHRS included, departs from the landmark bearings by up to −27° while the
 misalignment rises by 13–26° over the same segments; no pose change in the sense above, a slow turn of
@@ -191,11 +191,11 @@ def walking_steps(
 
 
 class WalkingDirection(eqx.Module):
-    """Pose-change correction of the heading for a hand-held phone (module docstring).
+    """Walking-direction correction of the heading for a hand-held phone (module docstring).
 
     Attributes:
         enabled: apply it (static; the paper's waist-mounted preset does not, the phone preset does).
-        mode: ``"pose_changes"`` (static, default): ``δ`` changes only at pose changes (steps 3 of the
+        mode: ``"pose_changes"`` (static, default): ``δ`` changes only at pose changes (step 3 of the
             module docstring), a walk in one pose is left exactly as it was; ``"continuous"``: ``δ`` is
             the averaged misalignment at every step (a hand that slowly turns the phone).
         window_steps: steps in the centred average of the misalignment (static).
@@ -273,7 +273,8 @@ class WalkingDirection(eqx.Module):
         relative = angle_diff(averaged, jnp.arctan2(start[1], start[0]))
         usable = step_mask & (jnp.hypot(centred[:, 0], centred[:, 1]) > 0)
         if self.mode == "continuous":
-            # Steps whose whole window a turn left out keep the last usable average (0 before the first).
+            # Steps whose whole window was left out (a turn, a pause) keep the last usable average (0
+            # before the first).
             last = jax.lax.cummax(jnp.where(usable, position, -1))
             held = jnp.where(last >= 0, relative[jnp.clip(last, 0)], 0.0)
             return jnp.where(step_mask, held, 0.0)
