@@ -12,7 +12,9 @@ estimator's (the phone's own orientation, say) disagree:
   rate is off);
 - the **landmark segments**: on a log with timed landmarks, the mean heading of each method between
   two landmarks against the bearing from one to the next (the segments are the walked ones only where
-  the route runs straight between landmarks, as on the IPIN 2023 routes);
+  the route runs straight between landmarks, as on the IPIN 2023 routes), and the walking-direction
+  correction the method's heading carries there (`pdrjax.pdr.WalkingDirection`: a device heading that
+  departs from the bearings while the correction follows it is the hand turning the phone);
 - the **field strength** along the recording, raw and corrected by the calibration fit, and the fit's
   diagnostics;
 - the native rate, longest gap and clock offset of each stream where the loader recorded them
@@ -55,7 +57,9 @@ class Diagnosis:
         rate_ratio: least-squares reference / gyro rate at the best lag (nan without a reference).
         lag_s: shift of the reference that best matches the gyro's rate (positive: the reference is late).
         segments: one row per landmark segment and method: ``t_start_s``, ``t_end_s``, ``bearing_deg``,
-            ``method``, ``error_deg`` (mean heading − bearing, wrapped); empty without landmarks.
+            ``method``, ``error_deg`` (mean heading − bearing, wrapped), ``pose_correction_deg`` (the
+            mean walking-direction correction included in that heading; the device heading's error is
+            the difference); empty without landmarks.
         field_raw_uT, field_corrected_uT: ``(T,)`` |B| of the raw and the fit-corrected readings.
         fit: the calibration fit's diagnostics (``ok``, ``result``, ``field_uT``, ``rms_uT``,
             ``coverage``, ``eigenvalue_ratio``).
@@ -192,13 +196,14 @@ def diagnose(
     gyro_bias = np.asarray(params.alignment.bias(*aligning))
     gyro_heading = np.unwrap(Estimate.from_quat(t, attitude).heading_rad)
 
-    step_headings = {}
+    step_headings, step_corrections = {}, {}
     for method, result in results.items():
         mask = np.asarray(result.steps.mask)
         step_headings[method] = (
             t[np.asarray(result.steps.index)[mask]],
             np.asarray(result.heading_rad)[mask],
         )
+        step_corrections[method] = np.asarray(result.pose_correction_rad)[mask]
 
     n = max(1, round(window_s * fs))
     w = np.flatnonzero(walk)
@@ -231,9 +236,11 @@ def diagnose(
             # (segments, steps): each segment's steps weigh 1 in its circular mean, one call per method.
             inside = (ts >= begin[:, None]) & (ts < end[:, None])
             error = np.asarray(circular_mean(heading - bearing[:, None], weights=inside, axis=-1))
-            errors[method] = (inside.any(axis=1), error)
+            correction = np.broadcast_to(step_corrections[method], inside.shape)
+            pose = np.asarray(circular_mean(correction, weights=inside, axis=-1))
+            errors[method] = (inside.any(axis=1), error, pose)
         for i, k in enumerate(segments):
-            for method, (any_step, error) in errors.items():
+            for method, (any_step, error, pose) in errors.items():
                 if any_step[i]:
                     rows.append(
                         {
@@ -243,6 +250,7 @@ def diagnose(
                             "bearing_deg": np.degrees(bearing[i]),
                             "method": method,
                             "error_deg": np.degrees(error[i]),
+                            "pose_correction_deg": np.degrees(pose[i]),
                         }
                     )
     return Diagnosis(
@@ -260,7 +268,16 @@ def diagnose(
         rate_ratio=ratio,
         lag_s=lag,
         segments=pd.DataFrame(
-            rows, columns=["segment", "t_start_s", "t_end_s", "bearing_deg", "method", "error_deg"]
+            rows,
+            columns=[
+                "segment",
+                "t_start_s",
+                "t_end_s",
+                "bearing_deg",
+                "method",
+                "error_deg",
+                "pose_correction_deg",
+            ],
         ),
         field_raw_uT=field_raw,
         field_corrected_uT=np.linalg.norm(np.asarray(corrected), axis=1),

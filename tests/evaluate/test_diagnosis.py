@@ -1,5 +1,6 @@
 """The per-recording diagnosis: known departures, lags, segment errors; stream information; the figure."""
 
+import equinox as eqx
 import jax.random as jr
 import numpy as np
 import pytest
@@ -73,6 +74,40 @@ def test_landmark_segments_score_the_heading_against_the_bearing(walk):
     d20 = diagnose(recording, results, params, landmark_t_s=t[index], landmarks_en_m=turned)
     change = (d20.segments["error_deg"] - d.segments["error_deg"] + 180.0) % 360.0 - 180.0
     np.testing.assert_allclose(change, -20.0, atol=1e-6)
+    # The paper preset has no walking-direction correction.
+    assert (d.segments["pose_correction_deg"] == 0.0).all()
+
+
+def test_segments_show_the_walking_direction_correction(walk):
+    # A heading that carries a known correction of 10° on the second half of the walk: the segments say
+    # how much of their error it is, and error − correction is the device heading's error.
+    recording, truth, params, results, _ = walk
+    result = results["gyro_only"]
+    half = int(result.steps.num_steps) // 2
+    correction = np.where(np.arange(result.steps.mask.shape[0]) >= half, np.radians(10.0), 0.0)
+    corrected = eqx.tree_at(
+        lambda r: (r.heading_rad, r.pose_correction_rad),
+        result,
+        (
+            result.heading_rad + correction.astype(result.heading_rad.dtype),
+            correction.astype(result.heading_rad.dtype),
+        ),
+    )
+    t = np.asarray(recording.t)
+    walking = np.flatnonzero(np.asarray(recording.walk))
+    position = np.asarray(truth.position_m)[:, :2]
+    index = walking[:: int(10 * float(recording.fs))]
+    landmarks = dict(landmark_t_s=t[index], landmarks_en_m=position[index] - position[index[0]])
+    plain = diagnose(recording, results, params, **landmarks).segments
+    both = diagnose(recording, {"corrected": corrected}, params, **landmarks).segments
+    device = (both["error_deg"] - both["pose_correction_deg"] - plain["error_deg"] + 180.0) % 360.0 - 180.0
+    np.testing.assert_allclose(device, 0.0, atol=1e-4)
+    step_times = np.asarray(result.steps.times)[np.asarray(result.steps.mask)]
+    after = both["t_start_s"] >= step_times[half]
+    assert after.any() and (~after).any()
+    np.testing.assert_allclose(both["pose_correction_deg"][after], 10.0, atol=1e-4)
+    before = both["t_end_s"] <= step_times[half]
+    assert before.any() and (both["pose_correction_deg"][before] == 0.0).all()
 
 
 def test_bad_arguments_raise_clear_errors(walk):
