@@ -24,8 +24,9 @@ along the device heading turns with it. `WalkingDirection` finds such pose chang
    departs from it by more than ``threshold_rad`` on ``persist_steps`` steps in a row (from the first
    of those steps on). A turn of the walker turns the device and the step axis together and leaves
    ``m`` alone, so turns do not trigger it (steps whose window turns the device by more than
-   ``max_turn_rad``, a turn on the spot or the pose change itself, are left out of the averages, and so
-   are steps more than ``max_step_gap_s`` from either neighbour: a pause, shuffling on the spot); a walk
+   ``max_turn_rad``, a turn on the spot or the pose change itself, are left out of the averages with
+   the step either side of them, which such a turn disturbs too, and so are steps more than
+   ``max_step_gap_s`` from either neighbour: a pause, shuffling on the spot); a walk
    in one pose keeps ``δ = 0`` and the pipeline's result is the same as without it. Each pose found
    this way then gets the mean misalignment of all its steps, against that of the first pose (the walk
    is processed offline, so a pose's correction uses the whole of it).
@@ -66,7 +67,7 @@ from pdrjax.geometry import angle_diff, wrap_angle
 from pdrjax.params import number, require
 from pdrjax.pdr.filtering import window_sums
 
-__all__ = ["StepAxes", "WalkingDirection", "step_axes", "walking_steps"]
+__all__ = ["StepAxes", "WalkingDirection", "step_axes", "straight_steps", "walking_steps"]
 
 MODES = ("pose_changes", "continuous")
 """`WalkingDirection.mode`s."""
@@ -190,6 +191,18 @@ def walking_steps(
     return step_mask & (has_previous | has_next) & close_previous & close_next
 
 
+def straight_steps(
+    turn_rad: Float[ArrayLike, " S"], step_mask: Bool[ArrayLike, " S"], max_turn_rad: Float[ArrayLike, ""]
+) -> Bool[Array, " S"]:
+    """Steps away from turns: neither their own window nor a neighbouring real step's turns the device
+    by more than ``max_turn_rad`` (a turn on the spot disturbs the steps either side of it too: they
+    read up to 180° off). Padding steps are never turns."""
+    straight = (jnp.abs(jnp.asarray(turn_rad)) <= max_turn_rad) | ~jnp.asarray(step_mask)
+    before = jnp.concatenate([jnp.ones(1, bool), straight[:-1]])
+    after = jnp.concatenate([straight[1:], jnp.ones(1, bool)])
+    return straight & before & after
+
+
 class WalkingDirection(eqx.Module):
     """Walking-direction correction of the heading for a hand-held phone (module docstring).
 
@@ -202,7 +215,9 @@ class WalkingDirection(eqx.Module):
         persist_steps: consecutive steps the average must depart for a pose change (static).
         threshold_rad: the departure that counts, rad (default 60°: a phone turned from portrait to
             landscape turns by 90°).
-        max_turn_rad: steps whose window turns the device by more are left out (default 30°).
+        max_turn_rad: steps whose window turns the device by more are left out, with their
+            neighbours (default 30°; on one IPIN development log at 100 Hz the steps just after a
+            turn on the spot read 110–140° off and put a 72° correction on the walk).
         max_step_gap_s: steps further than this from the previous or the next step are left out
             (default 1 s, about twice a walking step's period: isolated steps do not show the walking
             direction; on one IPIN development log a pause of 20 s with four of them read 90–170° off).
@@ -260,7 +275,7 @@ class WalkingDirection(eqx.Module):
         )
         axes = jax.tree.map(jax.lax.stop_gradient, axes)
         walking = walking_steps(step_index, step_mask, jnp.asarray(fs, dtype) * self.max_step_gap_s)
-        regular = walking & (jnp.abs(axes.turn_rad) <= self.max_turn_rad)
+        regular = walking & straight_steps(axes.turn_rad, step_mask, self.max_turn_rad)
         weight = jnp.where(regular, axes.anisotropy, 0.0)
         phasor = stack_last(weight * jnp.cos(axes.misalignment_rad), weight * jnp.sin(axes.misalignment_rad))
         size = step_mask.shape[0]

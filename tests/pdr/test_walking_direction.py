@@ -12,7 +12,7 @@ from _motion import short_session
 from pdrjax import geometry
 from pdrjax.pdr import PdrParams, WalkingDirection, run, run_smooth, step_axes
 from pdrjax.pdr.pipeline import _detect, _prepare
-from pdrjax.pdr.walking_direction import walking_steps
+from pdrjax.pdr.walking_direction import straight_steps, walking_steps
 from pdrjax.sim import simulate
 
 ON = PdrParams(walking_direction=WalkingDirection(enabled=True))
@@ -180,6 +180,14 @@ def test_isolated_steps_do_not_count_as_walking():
     walking = np.asarray(walking_steps(index, mask, 50.0 * 1.0))
     np.testing.assert_array_equal(walking, [1, 1, 1, 0, 0, 0, 1, 1, 1, 0, 0])
     assert not np.asarray(walking_steps(jnp.asarray([10, 0]), jnp.asarray([True, False]), 50.0)).any()
+
+
+def test_steps_next_to_a_turn_do_not_count_as_straight():
+    # The last two are padding: whatever their turn, they neither count nor exclude the last real step.
+    turn = jnp.radians(jnp.asarray([40.0, 0.0, 0.0, 0.0, -50.0, 0.0, 0.0, 29.0, 90.0, 0.0]))
+    mask = jnp.asarray([True] * 8 + [False] * 2)
+    straight = np.asarray(straight_steps(turn, mask, math.radians(30.0)))
+    np.testing.assert_array_equal(straight[:8], [0, 0, 1, 0, 0, 0, 1, 1])
 
 
 @pytest.mark.parametrize(
