@@ -37,8 +37,8 @@ one angle for minutes: on the IPIN 2023 development log ``Trial03_repetition03``
 every method, the phone's own AHRS included, departs from the landmark bearings by up to −27° while the
 misalignment rises by 13–26° over the same segments; no pose change in the sense above, a slow turn of
 the phone in the hand. Following it changes the eight logs' mean closed loop of the online scheme from
-4.65 % to 3.35 % and that of the phone's AHRS walked on the same steps (which gets the same correction)
-from 7.61 % to 6.69 %, Trial03_repetition03's from 14.46 % to 4.71 % (``python experiments/run.py
+4.65 % to 3.36 % and that of the phone's AHRS walked on the same steps (which gets the same correction)
+from 7.61 % to 6.84 %, Trial03_repetition03's from 14.46 % to 4.73 % (``python experiments/run.py
 experiment=ipin_eval data.path=DIR``, against ``pdr.walking_direction.mode=pose_changes``). It is not
 exact on a walk in one pose: the step-axis estimate's own noise (a few degrees over ``window_steps``
 steps) enters the heading.
