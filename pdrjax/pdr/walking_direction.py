@@ -43,13 +43,14 @@ experiment=ipin_eval data.path=DIR``, against ``pdr.walking_direction.mode=pose_
 exact on a walk in one pose: the step-axis estimate's own noise (a few degrees over ``window_steps``
 steps) enters the heading.
 
-The walking heading is the fused device heading plus ``δ``. Limits: a pose change smaller than the
-threshold is not seen; one made while the walker also turns sharply is found a few steps late; poses in
-which the phone's forward axis is near vertical (a phone at the ear, in a trouser pocket) have no device
-heading to correct. On the eight IPIN development logs (texting throughout) it finds no pose change
-(``pose_changes`` in the per-log table of ``python experiments/run.py experiment=ipin_eval
-data.path=DIR``), so their scores are unchanged; ``experiment=pose_changes`` measures it on simulated
-walks whose sensor is turned by 90° and back.
+The walking heading is the fused device heading plus ``δ``. Limits: in the ``pose_changes`` mode a
+pose change smaller than the threshold is not seen, and one made while the walker also turns sharply is
+found a few steps late; poses in which the phone's forward axis is near vertical (a phone at the ear, in
+a trouser pocket) have no device heading to correct. On the eight IPIN development logs (texting
+throughout) the ``pose_changes`` mode finds no pose change (``pose_correction_deg`` 0 in the per-log
+table of ``python experiments/run.py experiment=ipin_eval data.path=DIR
+pdr.walking_direction.mode=pose_changes``), so their scores are unchanged; ``experiment=pose_changes``
+measures both modes on simulated walks whose sensor is turned by 90° and back.
 """
 
 from __future__ import annotations
