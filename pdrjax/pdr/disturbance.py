@@ -63,8 +63,8 @@ class DisturbanceTests(eqx.Module):
     debounce_s=0.5, debounce_fraction=0.8)), alignment=<the phone preset's>)``, scored as the
     ``tyrex_heading`` task scores) 1.35° / 4.66° → 3.50° / 5.93°; on the eight IPIN development logs
     (``experiment=ipin_eval pdr.walking_direction.mode=pose_changes`` with these tests in the phone
-    preset's `Robust`) the online scheme's closed loop 4.65 → 5.60 %. Trusting more of these fields costs the heading (the filter, not the
-    detector, limits it), so the default stays as it was.
+    preset's `Robust`) the online scheme's closed loop 4.65 → 5.60 %. Trusting more of these fields
+    costs the heading (the filter, not the detector, limits it), so the default stays as it was.
     """
 
     magnitude_tol_uT: Float[Array, ""] = number(5.0)

@@ -32,11 +32,12 @@ along the device heading turns with it. `WalkingDirection` finds such pose chang
    is processed offline, so a pose's correction uses the whole of it).
 
 **Continuous mode** (``mode="continuous"``, the phone preset's): ``δ`` is step 2's averaged
-misalignment (against the start) at every step, held through the steps whose window was left out. A hand does not hold a phone at
-one angle for minutes: on the IPIN 2023 development log ``Trial03_repetition03`` the device heading of
-every method, the phone's own AHRS included, departs from the landmark bearings by up to −27° while the
-misalignment rises by 13–26° over the same segments; no pose change in the sense above, a slow turn of
-the phone in the hand. Following it changes the eight logs' mean closed loop of the online scheme from
+misalignment (against the start) at every step, held through the steps whose window was left out. A
+hand does not hold a phone at one angle for minutes: on the IPIN 2023 development log
+``Trial03_repetition03`` the device heading of every method, the phone's own AHRS included, departs
+from the landmark bearings by up to −27° while this correction rises from 3° to 10–33° over the same
+segments (`pdrjax.evaluate.diagnose`'s landmark segments); no pose change in the sense above, a slow
+turn of the phone in the hand. Following it changes the eight logs' mean closed loop of the online scheme from
 4.65 % to 3.36 % and that of the phone's AHRS walked on the same steps (which gets the same correction)
 from 7.61 % to 6.84 %, Trial03_repetition03's from 14.46 % to 4.73 % (``python experiments/run.py
 experiment=ipin_eval data.path=DIR``, against ``pdr.walking_direction.mode=pose_changes``). It is not
@@ -175,6 +176,12 @@ def step_axes(
     )
 
 
+def _neighbours(x: Array, fill) -> tuple[Array, Array]:
+    """Each step's previous and next value of ``x`` ``(S,)``, ``fill`` beyond the ends."""
+    pad = jnp.full(1, fill, x.dtype)
+    return jnp.concatenate([pad, x[:-1]]), jnp.concatenate([x[1:], pad])
+
+
 def walking_steps(
     step_index: Int[ArrayLike, " S"], step_mask: Bool[ArrayLike, " S"], max_gap: Float[ArrayLike, ""]
 ) -> Bool[Array, " S"]:
@@ -183,12 +190,10 @@ def walking_steps(
     step is none). ``step_mask`` marks a prefix of real steps, as `pdrjax.pdr.Steps`' does."""
     index, step_mask = jnp.asarray(step_index), jnp.asarray(step_mask)
     max_gap = jnp.asarray(max_gap, float)
-    gap_before = (index - jnp.roll(index, 1)).astype(max_gap.dtype)
-    gap_after = (jnp.roll(index, -1) - index).astype(max_gap.dtype)
-    has_previous = jnp.concatenate([jnp.zeros(1, bool), step_mask[:-1]])
-    has_next = jnp.concatenate([step_mask[1:], jnp.zeros(1, bool)])
-    close_previous = ~has_previous | (gap_before <= max_gap)
-    close_next = ~has_next | (gap_after <= max_gap)
+    previous, following = _neighbours(index, 0)
+    has_previous, has_next = _neighbours(step_mask, False)
+    close_previous = ~has_previous | ((index - previous).astype(max_gap.dtype) <= max_gap)
+    close_next = ~has_next | ((following - index).astype(max_gap.dtype) <= max_gap)
     return step_mask & (has_previous | has_next) & close_previous & close_next
 
 
@@ -199,8 +204,7 @@ def straight_steps(
     by more than ``max_turn_rad`` (a turn on the spot disturbs the steps either side of it too: they
     read up to 180° off). Padding steps are never turns."""
     straight = (jnp.abs(jnp.asarray(turn_rad)) <= max_turn_rad) | ~jnp.asarray(step_mask)
-    before = jnp.concatenate([jnp.ones(1, bool), straight[:-1]])
-    after = jnp.concatenate([straight[1:], jnp.ones(1, bool)])
+    before, after = _neighbours(straight, True)
     return straight & before & after
 
 

@@ -6,8 +6,8 @@ one 350 m lap past four dipoles) with the dipole moments multiplied by ``sim.dis
 (the experiment's 10: tens of µT at closest approach, as steel indoors). ``study.phone_gyro`` gives the
 IMU a phone's gyro (0.15°/s of residual turn-on bias) trusted as delivered (`FactoryCalibrated` instead
 of the still-phase bias removal), the case where the magnetometer is needed; ``study.debounce_s`` and
-``study.debounce_fraction`` set the detector's debounce (`pdrjax.pdr.DisturbanceTests`; 0 s: off). Walk k is simulated with
-``PRNGKey(study.seed + k)``.
+``study.debounce_fraction`` set the detector's debounce (`pdrjax.pdr.DisturbanceTests`; 0 s: off).
+Walk k is simulated with ``PRNGKey(study.seed + k)``.
 
 Ground truth of "disturbed": the dipoles turn the horizontal field by more than ``study.truth_deg``
 or change its strength by more than 5 µT (`pdrjax.sim.field_disturbance`). Per walk: detection

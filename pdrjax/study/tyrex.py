@@ -19,8 +19,9 @@ need ``imufusion`` (``pip install 'pdrjax[eval]'``).
 Table: one row per walk × estimator (walk, method, calib, n and the `pdrjax.evaluate.HeadingScore`
 columns in degrees: ``offset``, ``rmse``/``max`` after it, ``*_start`` with the offset of the first
 scored second, ``*_1s`` the error of 1-s increments; pdrjax's rows add ``mag_*``, their per-sample use
-of the field scored against the capture, `pdrjax.evaluate.score_detection`), then the pooled rows (``walk`` = ``pooled all``,
-and ``pooled NoDist`` / ``pooled Dist`` when both kinds occur; `pdrjax.evaluate.pooled_table`). The
+of the field scored against the capture, `pdrjax.evaluate.score_detection`), then the pooled rows
+(``walk`` = ``pooled all``, and ``pooled NoDist`` / ``pooled Dist`` when both kinds occur;
+`pdrjax.evaluate.pooled_table`). The
 walks' side checks (time alignments, capture-to-phone axes, gravity tilt, dropped frames, fits) are
 written to ``checks.csv``. Run in float64 (``study.precision: float64`` in the experiment).
 """

@@ -22,6 +22,15 @@ def walk():
     return recording, truth, params, results, own
 
 
+def _landmarks(recording, truth):
+    """Landmarks on the true track every 10 s of the walk: their times and positions from the first."""
+    t = np.asarray(recording.t)
+    walking = np.flatnonzero(np.asarray(recording.walk))
+    position = np.asarray(truth.position_m)[:, :2]
+    index = walking[:: int(10 * float(recording.fs))]
+    return t[index], position[index] - position[index[0]]
+
+
 def test_a_reference_with_a_known_drift_and_lag_is_measured(walk):
     recording, _, params, results, own = walk
     t = np.asarray(recording.t)
@@ -55,23 +64,17 @@ def test_a_reference_with_a_known_drift_and_lag_is_measured(walk):
 
 def test_landmark_segments_score_the_heading_against_the_bearing(walk):
     recording, truth, params, results, _ = walk
-    t = np.asarray(recording.t)
-    walking = np.flatnonzero(np.asarray(recording.walk))
-    position = np.asarray(truth.position_m)[:, :2]
-    # Landmarks on the true track every 10 s of the walk.
-    index = walking[:: int(10 * float(recording.fs))]
-    d = diagnose(
-        recording, results, params, landmark_t_s=t[index], landmarks_en_m=position[index] - position[index[0]]
-    )
+    landmark_t, landmarks = _landmarks(recording, truth)
+    d = diagnose(recording, results, params, landmark_t_s=landmark_t, landmarks_en_m=landmarks)
     assert set(d.segments["method"]) == {"gyro_only"}
-    assert d.segments["segment"].nunique() == index.size - 1
+    assert d.segments["segment"].nunique() == landmark_t.size - 1
     # A simulated walk with calibrated-grade gyro: the chord bearings match the heading to tens of degrees
     # at most (a 10 s chord of a curving lap is not the instantaneous heading), not to a reversal.
     assert (np.abs(d.segments["error_deg"]) < 45.0).all(), d.segments
     # Turning the landmarks by 20° turns every segment error by −20°.
     c, s = np.cos(np.radians(20.0)), np.sin(np.radians(20.0))
-    turned = (position[index] - position[index[0]]) @ np.array([[c, -s], [s, c]])
-    d20 = diagnose(recording, results, params, landmark_t_s=t[index], landmarks_en_m=turned)
+    turned = landmarks @ np.array([[c, -s], [s, c]])
+    d20 = diagnose(recording, results, params, landmark_t_s=landmark_t, landmarks_en_m=turned)
     change = (d20.segments["error_deg"] - d.segments["error_deg"] + 180.0) % 360.0 - 180.0
     np.testing.assert_allclose(change, -20.0, atol=1e-6)
     # The paper preset has no walking-direction correction.
@@ -84,20 +87,15 @@ def test_segments_show_the_walking_direction_correction(walk):
     recording, truth, params, results, _ = walk
     result = results["gyro_only"]
     half = int(result.steps.num_steps) // 2
-    correction = np.where(np.arange(result.steps.mask.shape[0]) >= half, np.radians(10.0), 0.0)
+    dtype = result.heading_rad.dtype
+    correction = np.where(np.arange(result.steps.mask.shape[0]) >= half, np.radians(10.0), 0.0).astype(dtype)
     corrected = eqx.tree_at(
         lambda r: (r.heading_rad, r.pose_correction_rad),
         result,
-        (
-            result.heading_rad + correction.astype(result.heading_rad.dtype),
-            correction.astype(result.heading_rad.dtype),
-        ),
+        (result.heading_rad + correction, correction),
     )
-    t = np.asarray(recording.t)
-    walking = np.flatnonzero(np.asarray(recording.walk))
-    position = np.asarray(truth.position_m)[:, :2]
-    index = walking[:: int(10 * float(recording.fs))]
-    landmarks = dict(landmark_t_s=t[index], landmarks_en_m=position[index] - position[index[0]])
+    landmark_t, positions = _landmarks(recording, truth)
+    landmarks = dict(landmark_t_s=landmark_t, landmarks_en_m=positions)
     plain = diagnose(recording, results, params, **landmarks).segments
     both = diagnose(recording, {"corrected": corrected}, params, **landmarks).segments
     device = (both["error_deg"] - both["pose_correction_deg"] - plain["error_deg"] + 180.0) % 360.0 - 180.0

@@ -29,8 +29,14 @@ def _session(changes=(), seed=0, change_s=None):
 
 
 def _walk_times(recording, result):
+    """The real steps' times since the walk started, s."""
     mask = np.asarray(result.steps.mask)
     return np.asarray(result.steps.times)[mask] - float(recording.t[np.argmax(np.asarray(recording.walk))])
+
+
+def _correction(result):
+    """The real steps' walking-direction correction, rad."""
+    return np.asarray(result.pose_correction_rad)[np.asarray(result.steps.mask)]
 
 
 def _axes(recording, params=ON):
@@ -79,10 +85,7 @@ def test_a_walk_in_one_pose_is_left_exactly_as_it_was():
 def test_a_phone_turned_in_the_hand_keeps_the_walking_direction(turn):
     recording, truth = _session([[30.0, turn]])
     on, off = run(recording, ON, "initial"), run(recording, PdrParams(), "initial")
-    correction = np.asarray(on.pose_correction_rad)[np.asarray(on.steps.mask)]
-    times = np.asarray(on.steps.times)[np.asarray(on.steps.mask)] - float(
-        recording.t[np.argmax(np.asarray(recording.walk))]
-    )
+    correction, times = _correction(on), _walk_times(recording, on)
     # Zero before the change, −turn (within 10°) from a few steps after it to the end.
     assert np.all(correction[times < 25.0] == 0)
     after = np.asarray(geometry.angle_diff(correction[times > 36.0], -turn))
@@ -95,7 +98,7 @@ def test_a_phone_turned_in_the_hand_keeps_the_walking_direction(turn):
 def test_two_pose_changes_and_the_relaxed_pipeline_agree_with_the_exact_one():
     recording, _ = _session([[15.0, -math.pi / 2], [40.0, math.pi / 2]])
     exact = run(recording, ON, "initial")
-    correction = np.asarray(exact.pose_correction_rad)[np.asarray(exact.steps.mask)]
+    correction = _correction(exact)
     changes = np.flatnonzero(np.diff(correction))
     assert len(changes) == 2  # turned, then turned back
     between, after = correction[changes[0] + 1], correction[changes[1] + 1]
@@ -137,8 +140,7 @@ def test_continuous_mode_follows_a_slow_turn_in_the_hand_that_pose_changes_miss(
     pose, continuous = run(recording, ON, "initial"), run(recording, CONTINUOUS, "initial")
     off = run(recording, PdrParams(), "initial")
     assert np.all(np.asarray(pose.pose_correction_rad) == 0)
-    correction = np.asarray(continuous.pose_correction_rad)[np.asarray(continuous.steps.mask)]
-    times = _walk_times(recording, continuous)
+    correction, times = _correction(continuous), _walk_times(recording, continuous)
     # About 0 before the hand turns, about −35° once it has: within 10° at every step (the step axis's
     # noise), within 6° on average (the pose_changes mode leaves all 35°).
     assert np.all(np.abs(correction[times < 15.0]) < math.radians(10))
@@ -150,7 +152,7 @@ def test_continuous_mode_follows_a_slow_turn_in_the_hand_that_pose_changes_miss(
 def test_continuous_mode_also_corrects_a_pose_change_and_agrees_with_the_relaxed_pipeline():
     recording, truth = _session([[30.0, math.pi / 2]])
     exact = run(recording, CONTINUOUS, "initial")
-    correction = np.asarray(exact.pose_correction_rad)[np.asarray(exact.steps.mask)]
+    correction = _correction(exact)
     after = np.asarray(geometry.angle_diff(correction[_walk_times(recording, exact) > 36.0], -math.pi / 2))
     assert np.all(np.abs(after) < math.radians(10))
     assert _end_error_m(recording, truth, exact) < 0.25 * _end_error_m(
