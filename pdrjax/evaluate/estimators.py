@@ -12,7 +12,9 @@ driven by the heading, `drive_with_heading`, does not).
 - `FusionAhrs`: x-io's Fusion AHRS (the optional ``imufusion`` package: ``pip install 'pdrjax[eval]'``),
   on the recording's uniform clock, magnetometer corrected by the context's ellipsoid or sphere;
 - `GyroIntegration`: the gyroscope integrated from the capture's attitude at its first scored frame;
-- `PdrjaxRobust`: pdrjax's own disturbance-aware heading (`pdrjax.pdr.robust_heading`), scored the same way.
+- `PdrjaxRobust`: pdrjax's own disturbance-aware heading (`pdrjax.pdr.robust_heading`), scored the same way:
+  causal (``pdrjax_robust``, ``pdrjax_no_detection``) or smoothed forward and backward over the whole walk
+  (``pdrjax_smoothed``: offline, unlike every reference).
 
 On a Tyrex walk the gyroscope is Android's calibrated one (`pdrjax.io.calibrated_gyro`, the benchmark's
 ``gyroscope-calibrated`` stream); elsewhere the recording's. Fusion gets it in °/s, the accelerometer in
@@ -37,7 +39,7 @@ from pdrjax.evaluate.mocap import MocapAlignment, gyro_only_attitude
 from pdrjax.geometry import heading_from_quat
 from pdrjax.io import IpinReference, TyrexReference, calibrated_gyro
 from pdrjax.magnetics import EllipsoidFit, SphereFit
-from pdrjax.pdr import Alignment, FactoryCalibrated, PdrResult, robust_heading
+from pdrjax.pdr import Alignment, FactoryCalibrated, PdrResult, Robust, robust_heading
 from pdrjax.pdr.robust_heading import no_detection
 from pdrjax.pdr.trajectory import closed_loop_error_percent, dead_reckon
 from pdrjax.types import Recording
@@ -280,15 +282,21 @@ class PdrjaxRobust:
             offset); None: the gyroscope trusted as delivered (Android's calibrated one on a Tyrex walk) and
             a 0.05 rad/s tilt correction. The ``tyrex_heading`` task passes its ``pdr`` preset's
             (``pdr=phone``).
+        smooth: the filter's forward-backward smoother (`pdrjax.pdr.heading_filter` with ``smooth``):
+            offline, every heading uses the field before and after it.
     """
 
     name: str = "pdrjax_robust"
     detection: bool = True
     alignment: Alignment | None = None
+    smooth: bool = False
 
     def __call__(self, recording: Recording, reference: Any, context: WalkContext | None = None) -> Estimate:
         ellipsoid = _needs(context, "ellipsoid", f"PdrjaxRobust({self.name})")
         gyr = jnp.asarray(_gyro(recording, reference), recording.gyr.dtype)
+        options = {"fusion": Robust()} if self.detection else no_detection()
+        fusion = options["fusion"]
+        options["fusion"] = Robust(tests=fusion.tests, filter=fusion.filter, smooth=self.smooth)
         out = robust_heading(
             eqx.tree_at(lambda r: r.gyr, recording, gyr),
             ellipsoid,
@@ -296,7 +304,7 @@ class PdrjaxRobust:
             alignment=Alignment(gyro_bias=FactoryCalibrated(), tilt_gain=0.05)
             if self.alignment is None
             else self.alignment,
-            **({} if self.detection else no_detection()),
+            **options,
         )
         return Estimate.from_quat(
             np.asarray(recording.t),
@@ -315,6 +323,7 @@ REFERENCE_ESTIMATORS: tuple[Estimator, ...] = (
 PDRJAX_ESTIMATORS: tuple[Estimator, ...] = (
     PdrjaxRobust("pdrjax_robust"),
     PdrjaxRobust("pdrjax_no_detection", detection=False),
+    PdrjaxRobust("pdrjax_smoothed", smooth=True),
 )
 
 

@@ -23,6 +23,15 @@ rejected for ``reacquire_s`` in a row is taken as evidence that the heading, not
 (after a long disturbance, or a gyro error the model does not expect): its disagreement becomes
 heading variance, not bias, and the heading slews over at the capped rate.
 
+Offline (``smooth``: `Robust(smooth=True)`, ``pdr.fusion.smooth=true``) the same model runs forward
+without the cap and a Rauch–Tung–Striebel pass runs back over it: a gyro bias that only a later stretch
+of trusted field reveals then corrects the whole walk, not just what follows. That is what a phone's
+gyro without a still phase needs (on the Tyrex perturbed development walk the bias of Android's
+calibrated gyro, +0.19°/s, is learned as +0.16°/s smoothed and not at all causally); after a still-phase
+gyro bias (the IPIN logs) it only lets more of the indoor field in (``experiment=ipin_eval
+pdr.fusion.smooth=true``: online closed loop 3.36 → 5.07 % over the 8 development logs), and the phone
+preset keeps it off.
+
 `robust_heading` puts this together from a `Recording`: calibration (ellipsoid, then optionally the
 residual-bias UKF held while disturbed), gyro attitude, detection, the filter, and the attitude with its
 heading replaced.
@@ -117,6 +126,45 @@ class HeadingTrack(eqx.Module):
     correction_rad: Float[Array, " T"]
 
 
+def _rts(state, predicted, mask, dt):
+    """Rauch–Tung–Striebel pass over the forward filter's posteriors ``state`` and its predictions
+    ``predicted`` (heading, bias, P00, P01, P11 per sample; F = [[1, −dt], [0, 1]]). A sample outside
+    ``mask`` held the state, so the smoothed state passes through it unchanged."""
+    heading, bias, f00, f01, f11 = state
+    _, _, q00, q01, q11 = predicted
+    prior_heading, prior_bias = predicted[0], predicted[1]
+
+    def back(carry, k):
+        s_heading, s_bias, s00, s01, s11 = carry
+        # C = P_f Fᵀ P_p⁻¹ with P_p the next sample's prediction (2×2 inverse in closed form).
+        a00, a01 = f00[k] - dt * f01[k], f01[k]
+        a10, a11 = f01[k] - dt * f11[k], f11[k]
+        det = q00[k + 1] * q11[k + 1] - q01[k + 1] ** 2
+        i00, i01, i11 = q11[k + 1] / det, -q01[k + 1] / det, q00[k + 1] / det
+        c00, c01 = a00 * i00 + a01 * i01, a00 * i01 + a01 * i11
+        c10, c11 = a10 * i00 + a11 * i01, a10 * i01 + a11 * i11
+        d_heading = geometry.angle_diff(s_heading, prior_heading[k + 1])
+        d_bias = s_bias - prior_bias[k + 1]
+        # P_s = P_f + C (P_s' − P_p) Cᵀ
+        e00, e01, e11 = s00 - q00[k + 1], s01 - q01[k + 1], s11 - q11[k + 1]
+        m00, m01 = c00 * e00 + c01 * e01, c00 * e01 + c01 * e11
+        m10, m11 = c10 * e00 + c11 * e01, c10 * e01 + c11 * e11
+        new = (
+            geometry.wrap_angle(heading[k] + c00 * d_heading + c01 * d_bias),
+            bias[k] + c10 * d_heading + c11 * d_bias,
+            f00[k] + m00 * c00 + m01 * c01,
+            f01[k] + m00 * c10 + m01 * c11,
+            f11[k] + m10 * c10 + m11 * c11,
+        )
+        passed = mask[k + 1]  # the next sample moved the state; otherwise it was held
+        new = tuple(jnp.where(passed, a, b) for a, b in zip(new, carry, strict=True))
+        return new, new
+
+    last = tuple(x[-1] for x in state)
+    _, earlier = jax.lax.scan(back, last, jnp.arange(heading.shape[0] - 2, -1, -1))
+    return tuple(jnp.concatenate([x[::-1], end[None]]) for x, end in zip(earlier, last, strict=True))
+
+
 @eqx.filter_jit
 def heading_filter(
     gyro_heading: Float[Array, " T"],
@@ -128,8 +176,14 @@ def heading_filter(
     initial_std_rad: Float[ArrayLike, ""] = INITIAL_HEADING_STD_RAD,
     params: HeadingFilterParams | None = None,
     mask: Bool[Array, " T"] | None = None,
+    smooth: bool = False,
 ) -> HeadingTrack:
     """Run the heading filter of the module docstring over one walk.
+
+    With ``smooth`` (offline: the whole walk is known) the forward pass is the uncapped filter (the cap
+    bounds a causal output's jumps; a smoothed track has none to bound) and a Rauch–Tung–Striebel pass
+    runs back over it: every heading and bias then rests on the magnetometer before and after it, so a
+    gyro bias that only the end of the walk reveals also corrects its beginning.
 
     Args:
         gyro_heading: ``(T,)`` heading of the gyro attitude, rad (only its changes are used).
@@ -139,9 +193,11 @@ def heading_filter(
         initial_heading, initial_std_rad: the heading at the first sample and its σ, rad.
         params: noise levels and bounds.
         mask: ``(T,)`` samples to process (default all); outside it the state is held.
+        smooth: forward-backward (RTS) smoothing instead of the causal filter (static).
 
     Returns:
-        A `HeadingTrack`.
+        A `HeadingTrack`; smoothed, its heading, bias and σ are the smoother's, ``used``,
+        ``innovation_rejected`` and ``correction_rad`` the forward pass's.
     """
     dtype = gyro_heading.dtype
     params = HeadingFilterParams() if params is None else params
@@ -178,6 +234,7 @@ def heading_filter(
         k0, k1 = q00 / s, q01 / s
         wanted = jnp.abs(k0 * innovation)
         scale = jnp.where(wanted > max_correction, max_correction / jnp.maximum(wanted, max_correction), 1.0)
+        scale = jnp.ones_like(scale) if smooth else scale  # no cap on the smoother's forward pass
         # While slewing (correction capped) the innovation is mostly the correction not yet applied: it
         # says nothing about the bias, so the bias learns only from uncapped updates.
         k0, k1 = jnp.where(use, scale * k0, 0.0), jnp.where(use & (scale == 1.0), k1, 0.0)
@@ -191,7 +248,8 @@ def heading_filter(
         new = (geometry.wrap_angle(prior + k0 * innovation), bias + k1 * innovation, n00, n01, n11)
         held = (heading, bias, p00, p01, p11)
         state = jax.tree_util.tree_map(lambda a, b: jnp.where(valid, a, b), new, held)
-        outputs = (state[0], state[1], jnp.sqrt(state[2]), use, rejected, k0 * innovation)
+        predicted = (prior, bias, q00, q01, q11)  # what the smoother compares the next posterior with
+        outputs = (state, predicted, use, rejected, k0 * innovation)
         return (*state, run), outputs
 
     initial = (
@@ -202,13 +260,16 @@ def heading_filter(
         p.initial_bias_std_rad_s**2,
         jnp.zeros((), dtype),  # samples in the current run of gate rejections
     )
-    _, (heading, bias, std, used, rejected, correction) = jax.lax.scan(
+    _, (state, predicted, used, rejected, correction) = jax.lax.scan(
         step, initial, (turn, mag_heading, trusted, mask)
     )
+    if smooth:
+        state = _rts(state, predicted, mask, dt)
+    heading, bias, p00 = state[0], state[1], state[2]
     return HeadingTrack(
         heading_rad=heading,
         bias_rad_s=bias,
-        heading_std_rad=std,
+        heading_std_rad=jnp.sqrt(p00),
         used=used,
         innovation_rejected=rejected,
         correction_rad=correction,
@@ -276,11 +337,12 @@ def fuse_disturbance_aware(
     declination_rad: Float[ArrayLike, ""] = 0.0,
     tests: DisturbanceTests | None = None,
     params: HeadingFilterParams | None = None,
+    smooth: bool = False,
 ) -> tuple[Disturbance, HeadingTrack, Float[Array, " T"], Float[Array, " T"]]:
     """Detection and heading filter on a corrected field and a gyro attitude (jit/vmap-able).
 
     ``reference_dip_rad`` None: the median inclination over the samples of ``mask`` whose strength passes
-    the magnitude test. Returns ``(disturbance, track, magnetic heading, gyro heading)``, ``(T,)`` each
+    the magnitude test; ``smooth``: `heading_filter`'s. Returns ``(disturbance, track, magnetic heading, gyro heading)``, ``(T,)`` each
     but the first two.
     """
     tests = DisturbanceTests() if tests is None else tests
@@ -309,6 +371,7 @@ def fuse_disturbance_aware(
         initial_heading=initial_heading,
         params=params,
         mask=mask,
+        smooth=smooth,
     )
     return disturbance, track, mag_heading, gyro_heading
 
@@ -392,6 +455,7 @@ def robust_heading(
         declination_rad=alignment.declination_rad,
         tests=tests,
         params=fusion.filter,
+        smooth=fusion.smooth,
     )
     # Replace the heading: a rotation about the vertical by the filter's correction of the gyro heading.
     correction = geometry.angle_diff(track.heading_rad, gyro_heading)
@@ -418,7 +482,9 @@ class Robust(HeadingFusion):
     """Disturbance-aware heading fusion (beyond the paper): per sample, magnetic disturbances are
     detected (`pdrjax.pdr.detect_disturbance`, thresholds ``tests``), the online scheme's residual-bias
     filter is held while they last (`held_residual_bias`), and the heading is `heading_filter`'s
-    (noise levels ``filter``), read at the steps; a step is "fused" where the field was trusted.
+    (noise levels ``filter``), read at the steps; a step is "fused" where the field was trusted. With
+    ``smooth`` (static) the filter is `heading_filter`'s forward-backward smoother: offline, the heading
+    at every step uses the field of the whole walk.
 
     In the relaxed pipeline the track is read at every sample the same way: the detector's decisions and
     the filter's gates stay hard (its heading is differentiable in the step and alignment parameters,
@@ -427,6 +493,7 @@ class Robust(HeadingFusion):
 
     tests: DisturbanceTests = eqx.field(default_factory=DisturbanceTests)
     filter: HeadingFilterParams = eqx.field(default_factory=HeadingFilterParams)
+    smooth: bool = eqx.field(default=False, static=True)
     name: ClassVar[str] = "robust"
 
     def track_bias(self, field_uT, reference_field_uT, walk, bias_filter):
@@ -451,6 +518,7 @@ class Robust(HeadingFusion):
             declination_rad=inputs.declination_rad,
             tests=self.tests,
             params=self.filter,
+            smooth=self.smooth,
         )
         return RobustContext(disturbance=disturbance, track=track)
 

@@ -41,6 +41,7 @@ from pdrjax.pdr import (
     Eq33,
     PdrParams,
     Power,
+    Robust,
     StepDetection,
     StillPhaseVectors,
     WalkingDirection,
@@ -162,7 +163,7 @@ class LengthConfig:
 class FusionConfig:
     """``rule``: a `FUSIONS` name (``eq33``, the paper's, or ``robust``); α, β, λ, the gate width and the
     gate's reading (``magnitude`` or ``as_written``) are `Eq33`'s (the robust fusion uses its own
-    defaults, `pdrjax.pdr.Robust`)."""
+    defaults, `pdrjax.pdr.Robust`); ``smooth`` is `Robust`'s (the forward-backward heading smoother)."""
 
     rule: str = Eq33.name
     alpha: float = _default(Eq33, "alpha")
@@ -170,6 +171,7 @@ class FusionConfig:
     lam: float = _default(Eq33, "lam")
     angle_width_rad: float = _default(Eq33, "angle_width_rad")
     gate: str = _default(Eq33, "gate")
+    smooth: bool = False
 
 
 @dataclass
@@ -359,6 +361,11 @@ def validate(config: Config) -> None:
     pdr = config.pdr
     _one_of(pdr.length.model, STEP_LENGTH_MODELS, "pdr.length.model")
     _one_of(pdr.fusion.rule, FUSIONS, "pdr.fusion.rule")
+    _check(
+        not pdr.fusion.smooth or pdr.fusion.rule == Robust.name,
+        f"pdr.fusion.smooth smooths the robust heading filter: set pdr.fusion.rule={Robust.name} "
+        f"(got rule={pdr.fusion.rule})",
+    )
     _one_of(pdr.alignment.gyro_bias, GYRO_BIAS_SOURCES, "pdr.alignment.gyro_bias")
     _one_of(pdr.calibration.prior, CALIBRATION_PRIORS, "pdr.calibration.prior")
 

@@ -220,6 +220,105 @@ def test_heading_filter_recovers_without_a_jump_beyond_the_bound():
     assert error[-500:].max() < 2.0
 
 
+def _batch_smoothed(turn, mag, fs, initial_heading, initial_std, params):
+    """The smoother's answer by brute force: the weighted least-squares states ``x_{-1} … x_{T-1}``
+    (heading, bias) of the linear model heading_filter runs (no gate, no cap), solved densely."""
+    n, dt = turn.size, 1.0 / fs
+    q = np.array([params.gyro_noise_rad_sqrt_s**2 * dt, params.bias_walk_rad_s_sqrt_s**2 * dt])
+    r = params.mag_heading_std_rad**2 * params.mag_correlation_s / dt
+    rows, rhs, weights = [], [], []
+
+    def row(entries):
+        out = np.zeros(2 * (n + 1))
+        for index, value in entries:
+            out[index] = value
+        return out
+
+    rows += [row([(0, 1.0)]), row([(1, 1.0)])]  # prior on x_{-1}
+    rhs += [initial_heading, 0.0]
+    weights += [1 / initial_std**2, 1 / params.initial_bias_std_rad_s**2]
+    for k in range(n):
+        h0, b0, h1, b1 = 2 * k, 2 * k + 1, 2 * k + 2, 2 * k + 3
+        rows += [row([(h1, 1.0), (h0, -1.0), (b0, dt)]), row([(b1, 1.0), (b0, -1.0)])]
+        rhs += [turn[k], 0.0]
+        weights += [1 / q[0], 1 / q[1]]
+        rows.append(row([(h1, 1.0)]))
+        rhs.append(mag[k])
+        weights.append(1 / r)
+    a, y, w = np.array(rows), np.array(rhs), np.sqrt(np.array(weights))
+    solution, *_ = np.linalg.lstsq(a * w[:, None], y * w, rcond=None)
+    return solution[2::2], solution[3::2]
+
+
+def test_smoothed_heading_filter_is_the_least_squares_solution_of_its_model():
+    num, fs = 150, 10.0
+    key_turn, key_mag = jax.random.split(jax.random.PRNGKey(3))
+    truth = np.cumsum(0.02 * np.asarray(jax.random.normal(key_turn, (num,))))
+    gyro = truth + np.deg2rad(0.5) * np.arange(num) / fs  # drifting at 0.5°/s
+    mag = truth + np.deg2rad(3.0) * np.asarray(jax.random.normal(key_mag, (num,)))
+    params = HeadingFilterParams(mag_correlation_s=0.5, innovation_gate=1e12, bias_walk_rad_s_sqrt_s=0.01)
+    track = heading_filter(
+        jnp.asarray(gyro),
+        jnp.asarray(mag),
+        jnp.ones(num, bool),
+        fs,
+        initial_heading=0.1,
+        params=params,
+        smooth=True,
+    )
+    turn = np.concatenate([[0.0], np.diff(gyro)])
+    plain = jax.tree_util.tree_map(float, params)
+    heading, bias = _batch_smoothed(turn, mag, fs, 0.1, float(np.deg2rad(10.0)), plain)
+    np.testing.assert_allclose(np.asarray(track.heading_rad), heading, atol=1e-9)
+    np.testing.assert_allclose(np.asarray(track.bias_rad_s), bias, atol=1e-9)
+
+
+def test_smoothing_carries_a_bias_the_end_reveals_back_to_the_start():
+    truth, gyro, mag = _filter_inputs(num=6000, bias_deg_s=0.3)
+    trusted = jnp.arange(6000) >= 4000  # the field is trusted only in the last 40 s
+    # Uncapped, the causal filter is the smoother's forward pass (its σ at the last sample is the same).
+    params = HeadingFilterParams(mag_correlation_s=1.0, max_correction_rad_s=1e3)
+    causal = heading_filter(gyro, mag, trusted, FS, initial_heading=truth[0], params=params)
+    smoothed = heading_filter(gyro, mag, trusted, FS, initial_heading=truth[0], params=params, smooth=True)
+
+    def error(track):
+        return np.degrees(np.abs(np.asarray(geometry.angle_diff(track.heading_rad, truth))))
+
+    # Causally the first 80 s are the gyro's (24° of drift by the end); smoothed, the bias learned at
+    # the end (0.3°/s) and the heading there carry back, so the start is as good as the end.
+    assert error(causal)[3000:4000].mean() > 15.0
+    assert error(smoothed)[:4000].max() < 3.0
+    assert np.degrees(float(smoothed.bias_rad_s[0])) == pytest.approx(0.3, abs=0.05)
+    # The smoother knows more than the filter everywhere before the end, never less.
+    std_causal, std_smoothed = np.asarray(causal.heading_std_rad), np.asarray(smoothed.heading_std_rad)
+    assert np.all(std_smoothed <= std_causal * (1 + 1e-6))
+    assert std_smoothed[-1] == pytest.approx(std_causal[-1])
+
+
+def test_smoothed_heading_filter_ignores_padding_and_is_differentiable():
+    truth, gyro, mag = _filter_inputs(num=1000)
+    trusted = jnp.ones(1000, bool)
+    full = heading_filter(gyro, mag, trusted, FS, initial_heading=truth[0], smooth=True)
+    padded = heading_filter(
+        jnp.concatenate([gyro, jnp.zeros(200)]),
+        jnp.concatenate([mag, jnp.zeros(200)]),
+        jnp.concatenate([trusted, jnp.ones(200, bool)]),
+        FS,
+        initial_heading=truth[0],
+        mask=jnp.arange(1200) < 1000,
+        smooth=True,
+    )
+    np.testing.assert_allclose(np.asarray(padded.heading_rad[:1000]), np.asarray(full.heading_rad), atol=1e-9)
+    np.testing.assert_allclose(np.asarray(padded.heading_rad[1000:]), float(full.heading_rad[-1]))
+
+    def loss(scale):
+        track = heading_filter(gyro * scale, mag, trusted, FS, initial_heading=truth[0], smooth=True)
+        return jnp.mean(geometry.angle_diff(track.heading_rad, truth) ** 2)
+
+    gradient = jax.grad(loss)(1.0)
+    assert np.isfinite(float(gradient)) and float(gradient) != 0.0
+
+
 @pytest.fixture(scope="module")
 def disturbed_walk():
     from pdrjax.sim import Scenario, field_disturbance, simulate
@@ -314,6 +413,11 @@ def test_pipeline_robust_fusion_reads_the_filter_at_the_steps(disturbed_walk):
     assert rmse(robust) < rmse(paper)
     fused = np.asarray(robust.fused)
     assert 0 < fused[mask].sum() < mask.sum() and not fused[~mask].any()
+    # Smoothed (offline), the same filter is read at the same steps: the gyro's residual bias (~0.15°/s,
+    # trusted as delivered) learned over the whole walk corrects its start too.
+    smoothed = run(recording, eqx.tree_at(lambda p: p.fusion, params, Robust(smooth=True)), **kwargs)
+    np.testing.assert_array_equal(np.asarray(smoothed.steps.index), np.asarray(robust.steps.index))
+    assert rmse(smoothed) < rmse(robust)
     with pytest.raises(TypeError, match="fusion must be a HeadingFusion"):
         PdrParams(fusion="robust")
 
