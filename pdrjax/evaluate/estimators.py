@@ -14,7 +14,7 @@ driven by the heading, `drive_with_heading`, does not).
 - `GyroIntegration`: the gyroscope integrated from the capture's attitude at its first scored frame;
 - `PdrjaxRobust`: pdrjax's own disturbance-aware heading (`pdrjax.pdr.robust_heading`), scored the same way:
   causal (``pdrjax_robust``, ``pdrjax_no_detection``) or smoothed forward and backward over the whole walk
-  (``pdrjax_smoothed``: offline, unlike every reference).
+  (``pdrjax_rts``: offline, unlike every reference).
 
 On a Tyrex walk the gyroscope is Android's calibrated one (`pdrjax.io.calibrated_gyro`, the benchmark's
 ``gyroscope-calibrated`` stream); elsewhere the recording's. Fusion gets it in °/s, the accelerometer in
@@ -282,21 +282,21 @@ class PdrjaxRobust:
             offset); None: the gyroscope trusted as delivered (Android's calibrated one on a Tyrex walk) and
             a 0.05 rad/s tilt correction. The ``tyrex_heading`` task passes its ``pdr`` preset's
             (``pdr=phone``).
-        smooth: the filter's forward-backward smoother (`pdrjax.pdr.heading_filter` with ``smooth``):
+        rts: the filter's forward-backward smoother (`pdrjax.pdr.heading_filter` with ``rts``):
             offline, every heading uses the field before and after it.
     """
 
     name: str = "pdrjax_robust"
     detection: bool = True
     alignment: Alignment | None = None
-    smooth: bool = False
+    rts: bool = False
 
     def __call__(self, recording: Recording, reference: Any, context: WalkContext | None = None) -> Estimate:
         ellipsoid = _needs(context, "ellipsoid", f"PdrjaxRobust({self.name})")
         gyr = jnp.asarray(_gyro(recording, reference), recording.gyr.dtype)
         options = {"fusion": Robust()} if self.detection else no_detection()
         fusion = options["fusion"]
-        options["fusion"] = Robust(tests=fusion.tests, filter=fusion.filter, smooth=self.smooth)
+        options["fusion"] = Robust(tests=fusion.tests, filter=fusion.filter, rts=self.rts)
         out = robust_heading(
             eqx.tree_at(lambda r: r.gyr, recording, gyr),
             ellipsoid,
@@ -323,7 +323,7 @@ REFERENCE_ESTIMATORS: tuple[Estimator, ...] = (
 PDRJAX_ESTIMATORS: tuple[Estimator, ...] = (
     PdrjaxRobust("pdrjax_robust"),
     PdrjaxRobust("pdrjax_no_detection", detection=False),
-    PdrjaxRobust("pdrjax_smoothed", smooth=True),
+    PdrjaxRobust("pdrjax_rts", rts=True),
 )
 
 

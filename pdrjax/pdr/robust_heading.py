@@ -23,13 +23,13 @@ rejected for ``reacquire_s`` in a row is taken as evidence that the heading, not
 (after a long disturbance, or a gyro error the model does not expect): its disagreement becomes
 heading variance, not bias, and the heading slews over at the capped rate.
 
-Offline (``smooth``: `Robust(smooth=True)`, ``pdr.fusion.smooth=true``) the same model runs forward
+Offline (``rts``: `Robust(rts=True)`, ``pdr.fusion.rts=true``) the same model runs forward
 without the cap and a Rauch–Tung–Striebel pass runs back over it: a gyro bias that only a later stretch
 of trusted field reveals then corrects the whole walk, not just what follows. That is what a phone's
 gyro without a still phase needs (on the Tyrex perturbed development walk the bias of Android's
 calibrated gyro, +0.19°/s, is learned as +0.16°/s smoothed and not at all causally); after a still-phase
 gyro bias (the IPIN logs) it only lets more of the indoor field in (``experiment=ipin_eval
-pdr.fusion.smooth=true``: online closed loop 3.36 → 5.07 % over the 8 development logs), and the phone
+pdr.fusion.rts=true``: online closed loop 3.36 → 5.07 % over the 8 development logs), and the phone
 preset keeps it off.
 
 `robust_heading` puts this together from a `Recording`: calibration (ellipsoid, then optionally the
@@ -126,7 +126,7 @@ class HeadingTrack(eqx.Module):
     correction_rad: Float[Array, " T"]
 
 
-def _rts(state, predicted, mask, dt):
+def _rts_pass(state, predicted, mask, dt):
     """Rauch–Tung–Striebel pass over the forward filter's posteriors ``state`` and its predictions
     ``predicted`` (heading, bias, P00, P01, P11 per sample; F = [[1, −dt], [0, 1]]). A sample outside
     ``mask`` held the state, so the smoothed state passes through it unchanged."""
@@ -176,11 +176,11 @@ def heading_filter(
     initial_std_rad: Float[ArrayLike, ""] = INITIAL_HEADING_STD_RAD,
     params: HeadingFilterParams | None = None,
     mask: Bool[Array, " T"] | None = None,
-    smooth: bool = False,
+    rts: bool = False,
 ) -> HeadingTrack:
     """Run the heading filter of the module docstring over one walk.
 
-    With ``smooth`` (offline: the whole walk is known) the forward pass is the uncapped filter (the cap
+    With ``rts`` (offline: the whole walk is known) the forward pass is the uncapped filter (the cap
     bounds a causal output's jumps; a smoothed track has none to bound) and a Rauch–Tung–Striebel pass
     runs back over it: every heading and bias then rests on the magnetometer before and after it, so a
     gyro bias that only the end of the walk reveals also corrects its beginning.
@@ -193,7 +193,7 @@ def heading_filter(
         initial_heading, initial_std_rad: the heading at the first sample and its σ, rad.
         params: noise levels and bounds.
         mask: ``(T,)`` samples to process (default all); outside it the state is held.
-        smooth: forward-backward (RTS) smoothing instead of the causal filter (static).
+        rts: Rauch–Tung–Striebel smoothing (offline) instead of the causal filter (static).
 
     Returns:
         A `HeadingTrack`; smoothed, its heading, bias and σ are the smoother's, ``used``,
@@ -234,7 +234,7 @@ def heading_filter(
         k0, k1 = q00 / s, q01 / s
         wanted = jnp.abs(k0 * innovation)
         scale = jnp.where(wanted > max_correction, max_correction / jnp.maximum(wanted, max_correction), 1.0)
-        scale = jnp.ones_like(scale) if smooth else scale  # no cap on the smoother's forward pass
+        scale = jnp.ones_like(scale) if rts else scale  # no cap on the smoother's forward pass
         # While slewing (correction capped) the innovation is mostly the correction not yet applied: it
         # says nothing about the bias, so the bias learns only from uncapped updates.
         k0, k1 = jnp.where(use, scale * k0, 0.0), jnp.where(use & (scale == 1.0), k1, 0.0)
@@ -263,8 +263,8 @@ def heading_filter(
     _, (state, predicted, used, rejected, correction) = jax.lax.scan(
         step, initial, (turn, mag_heading, trusted, mask)
     )
-    if smooth:
-        state = _rts(state, predicted, mask, dt)
+    if rts:
+        state = _rts_pass(state, predicted, mask, dt)
     heading, bias, p00 = state[0], state[1], state[2]
     return HeadingTrack(
         heading_rad=heading,
@@ -337,13 +337,13 @@ def fuse_disturbance_aware(
     declination_rad: Float[ArrayLike, ""] = 0.0,
     tests: DisturbanceTests | None = None,
     params: HeadingFilterParams | None = None,
-    smooth: bool = False,
+    rts: bool = False,
 ) -> tuple[Disturbance, HeadingTrack, Float[Array, " T"], Float[Array, " T"]]:
     """Detection and heading filter on a corrected field and a gyro attitude (jit/vmap-able).
 
     ``reference_dip_rad`` None: the median inclination over the samples of ``mask`` whose strength passes
-    the magnitude test; ``smooth``: `heading_filter`'s. Returns ``(disturbance, track, magnetic heading, gyro heading)``, ``(T,)`` each
-    but the first two.
+    the magnitude test; ``rts``: `heading_filter`'s. Returns ``(disturbance, track, magnetic heading,
+    gyro heading)``, ``(T,)`` each but the first two.
     """
     tests = DisturbanceTests() if tests is None else tests
     body = body_geometry(field_uT, attitude, declination_rad)
@@ -371,7 +371,7 @@ def fuse_disturbance_aware(
         initial_heading=initial_heading,
         params=params,
         mask=mask,
-        smooth=smooth,
+        rts=rts,
     )
     return disturbance, track, mag_heading, gyro_heading
 
@@ -455,7 +455,7 @@ def robust_heading(
         declination_rad=alignment.declination_rad,
         tests=tests,
         params=fusion.filter,
-        smooth=fusion.smooth,
+        rts=fusion.rts,
     )
     # Replace the heading: a rotation about the vertical by the filter's correction of the gyro heading.
     correction = geometry.angle_diff(track.heading_rad, gyro_heading)
@@ -483,7 +483,7 @@ class Robust(HeadingFusion):
     detected (`pdrjax.pdr.detect_disturbance`, thresholds ``tests``), the online scheme's residual-bias
     filter is held while they last (`held_residual_bias`), and the heading is `heading_filter`'s
     (noise levels ``filter``), read at the steps; a step is "fused" where the field was trusted. With
-    ``smooth`` (static) the filter is `heading_filter`'s forward-backward smoother: offline, the heading
+    ``rts`` (static) the filter is `heading_filter`'s forward-backward smoother: offline, the heading
     at every step uses the field of the whole walk.
 
     In the relaxed pipeline the track is read at every sample the same way: the detector's decisions and
@@ -493,7 +493,7 @@ class Robust(HeadingFusion):
 
     tests: DisturbanceTests = eqx.field(default_factory=DisturbanceTests)
     filter: HeadingFilterParams = eqx.field(default_factory=HeadingFilterParams)
-    smooth: bool = eqx.field(default=False, static=True)
+    rts: bool = eqx.field(default=False, static=True)
     name: ClassVar[str] = "robust"
 
     def track_bias(self, field_uT, reference_field_uT, walk, bias_filter):
@@ -518,7 +518,7 @@ class Robust(HeadingFusion):
             declination_rad=inputs.declination_rad,
             tests=self.tests,
             params=self.filter,
-            smooth=self.smooth,
+            rts=self.rts,
         )
         return RobustContext(disturbance=disturbance, track=track)
 

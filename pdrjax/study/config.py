@@ -163,7 +163,7 @@ class LengthConfig:
 class FusionConfig:
     """``rule``: a `FUSIONS` name (``eq33``, the paper's, or ``robust``); α, β, λ, the gate width and the
     gate's reading (``magnitude`` or ``as_written``) are `Eq33`'s (the robust fusion uses its own
-    defaults, `pdrjax.pdr.Robust`); ``smooth`` is `Robust`'s (the forward-backward heading smoother)."""
+    defaults, `pdrjax.pdr.Robust`); ``rts`` is `Robust`'s (the forward-backward heading smoother)."""
 
     rule: str = Eq33.name
     alpha: float = _default(Eq33, "alpha")
@@ -171,7 +171,7 @@ class FusionConfig:
     lam: float = _default(Eq33, "lam")
     angle_width_rad: float = _default(Eq33, "angle_width_rad")
     gate: str = _default(Eq33, "gate")
-    smooth: bool = False
+    rts: bool = False
 
 
 @dataclass
@@ -362,8 +362,8 @@ def validate(config: Config) -> None:
     _one_of(pdr.length.model, STEP_LENGTH_MODELS, "pdr.length.model")
     _one_of(pdr.fusion.rule, FUSIONS, "pdr.fusion.rule")
     _check(
-        not pdr.fusion.smooth or pdr.fusion.rule == Robust.name,
-        f"pdr.fusion.smooth smooths the robust heading filter: set pdr.fusion.rule={Robust.name} "
+        not pdr.fusion.rts or pdr.fusion.rule == Robust.name,
+        f"pdr.fusion.rts smooths the robust heading filter: set pdr.fusion.rule={Robust.name} "
         f"(got rule={pdr.fusion.rule})",
     )
     _one_of(pdr.alignment.gyro_bias, GYRO_BIAS_SOURCES, "pdr.alignment.gyro_bias")

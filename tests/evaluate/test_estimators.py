@@ -40,7 +40,7 @@ def test_the_estimators_implement_the_protocol():
         "gyro",
         "pdrjax_robust",
         "pdrjax_no_detection",
-        "pdrjax_smoothed",
+        "pdrjax_rts",
     ]
     assert not isinstance(np.zeros, Estimator)  # a plain function has no name
 

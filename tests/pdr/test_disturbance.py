@@ -264,7 +264,7 @@ def test_smoothed_heading_filter_is_the_least_squares_solution_of_its_model():
         fs,
         initial_heading=0.1,
         params=params,
-        smooth=True,
+        rts=True,
     )
     turn = np.concatenate([[0.0], np.diff(gyro)])
     plain = jax.tree_util.tree_map(float, params)
@@ -279,7 +279,7 @@ def test_smoothing_carries_a_bias_the_end_reveals_back_to_the_start():
     # Uncapped, the causal filter is the smoother's forward pass (its σ at the last sample is the same).
     params = HeadingFilterParams(mag_correlation_s=1.0, max_correction_rad_s=1e3)
     causal = heading_filter(gyro, mag, trusted, FS, initial_heading=truth[0], params=params)
-    smoothed = heading_filter(gyro, mag, trusted, FS, initial_heading=truth[0], params=params, smooth=True)
+    smoothed = heading_filter(gyro, mag, trusted, FS, initial_heading=truth[0], params=params, rts=True)
 
     def error(track):
         return np.degrees(np.abs(np.asarray(geometry.angle_diff(track.heading_rad, truth))))
@@ -298,7 +298,7 @@ def test_smoothing_carries_a_bias_the_end_reveals_back_to_the_start():
 def test_smoothed_heading_filter_ignores_padding_and_is_differentiable():
     truth, gyro, mag = _filter_inputs(num=1000)
     trusted = jnp.ones(1000, bool)
-    full = heading_filter(gyro, mag, trusted, FS, initial_heading=truth[0], smooth=True)
+    full = heading_filter(gyro, mag, trusted, FS, initial_heading=truth[0], rts=True)
     padded = heading_filter(
         jnp.concatenate([gyro, jnp.zeros(200)]),
         jnp.concatenate([mag, jnp.zeros(200)]),
@@ -306,13 +306,13 @@ def test_smoothed_heading_filter_ignores_padding_and_is_differentiable():
         FS,
         initial_heading=truth[0],
         mask=jnp.arange(1200) < 1000,
-        smooth=True,
+        rts=True,
     )
     np.testing.assert_allclose(np.asarray(padded.heading_rad[:1000]), np.asarray(full.heading_rad), atol=1e-9)
     np.testing.assert_allclose(np.asarray(padded.heading_rad[1000:]), float(full.heading_rad[-1]))
 
     def loss(scale):
-        track = heading_filter(gyro * scale, mag, trusted, FS, initial_heading=truth[0], smooth=True)
+        track = heading_filter(gyro * scale, mag, trusted, FS, initial_heading=truth[0], rts=True)
         return jnp.mean(geometry.angle_diff(track.heading_rad, truth) ** 2)
 
     gradient = jax.grad(loss)(1.0)
@@ -415,7 +415,7 @@ def test_pipeline_robust_fusion_reads_the_filter_at_the_steps(disturbed_walk):
     assert 0 < fused[mask].sum() < mask.sum() and not fused[~mask].any()
     # Smoothed (offline), the same filter is read at the same steps: the gyro's residual bias (~0.15°/s,
     # trusted as delivered) learned over the whole walk corrects its start too.
-    smoothed = run(recording, eqx.tree_at(lambda p: p.fusion, params, Robust(smooth=True)), **kwargs)
+    smoothed = run(recording, eqx.tree_at(lambda p: p.fusion, params, Robust(rts=True)), **kwargs)
     np.testing.assert_array_equal(np.asarray(smoothed.steps.index), np.asarray(robust.steps.index))
     assert rmse(smoothed) < rmse(robust)
     with pytest.raises(TypeError, match="fusion must be a HeadingFusion"):

@@ -145,7 +145,7 @@ def test_robust_fusion_in_the_relaxed_pipeline(walk, smoothed):
     """With every width 0 the relaxed pipeline reproduces the exact one with the robust fusion too (its
     filter causal or smoothed), and the step-length parameters keep their gradients."""
     recording, _ = walk
-    params = PdrParams(fusion=Robust(smooth=smoothed))
+    params = PdrParams(fusion=Robust(rts=smoothed))
     hard = run(recording, params, scheme="online")
     relaxed = run_smooth(recording, params.hardened(), scheme="online")
     np.testing.assert_allclose(relaxed.positions_m[-1], hard.positions_m[-1], atol=1e-9)

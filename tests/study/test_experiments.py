@@ -65,11 +65,11 @@ def test_strategies_are_chosen_by_name():
     assert isinstance(params.alignment.gyro_bias, FactoryCalibrated)
     _, phone = build(compose(["pdr=phone"]))
     assert float(phone.steps.threshold_mps2) == pytest.approx(0.6) and float(phone.length.exponent) == 0.25
-    assert not phone.fusion.smooth
-    _, smoothed = build(compose(["pdr=phone", "pdr.fusion.smooth=true"]))
-    assert isinstance(smoothed.fusion, Robust) and smoothed.fusion.smooth
-    with pytest.raises(ValueError, match=r"pdr\.fusion\.smooth .*pdr\.fusion\.rule=robust"):
-        compose(["pdr.fusion.smooth=true"])  # the paper preset's Eq. 33 has no filter to smooth
+    assert not phone.fusion.rts
+    _, smoothed = build(compose(["pdr=phone", "pdr.fusion.rts=true"]))
+    assert isinstance(smoothed.fusion, Robust) and smoothed.fusion.rts
+    with pytest.raises(ValueError, match=r"pdr\.fusion\.rts .*pdr\.fusion\.rule=robust"):
+        compose(["pdr.fusion.rts=true"])  # the paper preset's Eq. 33 has no filter to smooth
 
 
 def test_the_error_budget_removes_one_source_per_point_and_all_of_them_last():
