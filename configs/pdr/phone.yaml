@@ -34,3 +34,8 @@ calibration:
 walking_direction:
   enabled: true
   mode: continuous
+# The residual-bias UKF's noise levels (per sample) are the ones measured at the IPIN logs' 50 Hz; at
+# another rate they are scaled to keep their meaning per second (pdrjax.magnetics.ResidualBiasFilter,
+# noise_rate_hz): without it the filter learns twice as fast from the same walk resampled to 100 Hz.
+bias_filter:
+  noise_rate_hz: 50.0

@@ -518,6 +518,12 @@ class ResidualBiasFilter(eqx.Module):
         redraw: the measurement update's sigma points redrawn from the predicted mean and covariance
             (default), or the propagated ones reused, as the paper's Eq. 17 may be read (static; the
             two agree for this random-walk model up to the process noise added between them).
+        noise_rate_hz: the sample rate σ_ρ and σ_m are quoted at (static). None (default, the paper's
+            reading): per sample at whatever rate the recording has. Given, a recording at ``fs`` runs
+            with ``σ_ρ √(rate / fs)`` and ``σ_m √(fs / rate)``: the same random walk per second, and the
+            same information per second of field, because an indoor field's errors are correlated over
+            many samples and a recording resampled faster does not measure more. Without it the filter
+            learns twice as fast at 100 Hz as at 50 Hz from the same walk (`track` needs ``fs`` then).
     """
 
     process_std_uT: Float[Array, ""] = number(DEFAULT_PROCESS_STD_UT)
@@ -525,6 +531,7 @@ class ResidualBiasFilter(eqx.Module):
     initial_std_uT: Float[Array, ""] = number(DEFAULT_INITIAL_STD_UT)
     gate_probability: float = eqx.field(default=DEFAULT_GATE_PROBABILITY, static=True)
     redraw: bool = eqx.field(default=True, static=True)
+    noise_rate_hz: float | None = eqx.field(default=None, static=True)
 
     def __check_init__(self):
         require(self, "process_std_uT", lambda v: v > 0, "positive (µT per sample)")
@@ -534,6 +541,27 @@ class ResidualBiasFilter(eqx.Module):
             raise ValueError(
                 f"ResidualBiasFilter: gate_probability must lie in (0, 1), got {self.gate_probability}"
             )
+        if self.noise_rate_hz is not None and not (
+            isinstance(self.noise_rate_hz, int | float)
+            and np.isfinite(self.noise_rate_hz)
+            and self.noise_rate_hz > 0
+        ):
+            raise ValueError(
+                "ResidualBiasFilter: noise_rate_hz must be a positive rate in Hz (the rate the noise "
+                f"levels are quoted at) or None (per sample), got {self.noise_rate_hz!r}"
+            )
+
+    def noise_at(self, fs: Float[ArrayLike, ""] | None) -> tuple[Array, Array]:
+        """``(σ_ρ, σ_m)`` per sample of a recording at ``fs`` Hz (see ``noise_rate_hz``)."""
+        if self.noise_rate_hz is None:
+            return self.process_std_uT, self.measurement_std_uT
+        if fs is None:
+            raise ValueError(
+                f"ResidualBiasFilter(noise_rate_hz={self.noise_rate_hz}): track needs the recording's "
+                "sample rate fs to scale the noise levels to it"
+            )
+        ratio = jnp.asarray(fs, jnp.result_type(self.process_std_uT)) / self.noise_rate_hz
+        return self.process_std_uT / jnp.sqrt(ratio), self.measurement_std_uT * jnp.sqrt(ratio)
 
     def track(
         self,
@@ -542,13 +570,16 @@ class ResidualBiasFilter(eqx.Module):
         reference_field_uT: Float[ArrayLike, ""],
         mask: Bool[ArrayLike, " T"] | None = None,
         gated: bool = False,
+        fs: Float[ArrayLike, ""] | None = None,
     ) -> BiasTrack:
-        """`track_residual_bias` with these settings (and the innovation gate if ``gated``)."""
+        """`track_residual_bias` with these settings (and the innovation gate if ``gated``); ``fs``, the
+        recording's rate, is needed with ``noise_rate_hz``."""
+        process_std, measurement_std = self.noise_at(fs)
         return track_residual_bias(
             corrected_mag,
             reference_field=reference_field_uT,
-            process_std_uT=self.process_std_uT,
-            measurement_std_uT=self.measurement_std_uT,
+            process_std_uT=process_std,
+            measurement_std_uT=measurement_std,
             initial_std_uT=self.initial_std_uT,
             mask=mask,
             gate_probability=self.gate_probability if gated else None,

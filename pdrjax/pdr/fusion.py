@@ -51,11 +51,16 @@ class HeadingFusion(eqx.Module):
     name: ClassVar[str]
 
     def track_bias(
-        self, field_uT: Array, reference_field_uT: Array, walk: Array, bias_filter: ResidualBiasFilter
+        self,
+        field_uT: Array,
+        reference_field_uT: Array,
+        walk: Array,
+        bias_filter: ResidualBiasFilter,
+        fs: Float[ArrayLike, ""] | None = None,
     ) -> tuple[Array, Array | None]:
         """The online scheme's field after the residual-bias filter, and the samples its gate rejected
         (None: no gate). Default: the paper's filter, learning from every walking sample."""
-        track = bias_filter.track(field_uT, reference_field_uT=reference_field_uT, mask=walk)
+        track = bias_filter.track(field_uT, reference_field_uT=reference_field_uT, mask=walk, fs=fs)
         return track.corrected_uT, None
 
     def context(self, inputs: FusionInputs):

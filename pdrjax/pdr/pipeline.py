@@ -151,12 +151,15 @@ def phone_params() -> PdrParams:
     of gravity and the field over the still phase (`StillPhaseVectors`), gravity-aided tilt (gain 0.1),
     a sphere prior on the hand-waved calibration, a 0.6 m/s² step threshold, Weinberg's p = 1/4 with
     τ = 0.45, the disturbance-aware heading (`Robust`), the IPIN 2023 site's declination (≈ +4°,
-    Nuremberg; set ``alignment.declination_rad`` for another site) and the walking direction
-    followed continuously from the steps' acceleration (`WalkingDirection`, ``mode="continuous"``)."""
+    Nuremberg; set ``alignment.declination_rad`` for another site), the walking direction followed
+    continuously from the steps' acceleration (`WalkingDirection`, ``mode="continuous"``) and the
+    residual-bias filter's noise levels quoted at 50 Hz, the rate they were measured with on the IPIN
+    logs, and scaled to the recording's (`ResidualBiasFilter`, ``noise_rate_hz``)."""
     return PdrParams(
         steps=StepDetection(threshold_mps2=0.6),
         length=Power(tau=0.45, exponent=0.25),
         fusion=Robust(),
+        bias_filter=ResidualBiasFilter(noise_rate_hz=50.0),
         alignment=Alignment(
             gyro_bias=StillPhaseVectors(), tilt_gain=0.1, declination_rad=0.06981317007977318
         ),
@@ -334,7 +337,7 @@ def _prepare(
             field = jnp.where(fit.ok, fit.correct(recording.mag), recording.mag)
             if scheme == "online":
                 field, nis_rejected = params.fusion.track_bias(
-                    field, reference_field, walk, params.bias_filter
+                    field, reference_field, walk, params.bias_filter, recording.fs
                 )
         calibrated[scheme] = (field, reference_field, nis_rejected)
 

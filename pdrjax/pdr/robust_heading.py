@@ -312,16 +312,20 @@ def held_residual_bias(
     mask: Bool[Array, " T"],
     magnitude_tol_uT: Float[ArrayLike, ""] | None = None,
     bias_filter: ResidualBiasFilter | None = None,
+    fs: Float[ArrayLike, ""] | None = None,
 ) -> BiasTrack:
     """The residual-bias UKF (`pdrjax.magnetics.ResidualBiasFilter`) held while the field is disturbed:
     it learns only from samples of ``mask`` whose strength is within ``magnitude_tol_uT`` of the
     reference (default: `DisturbanceTests`'), and its χ² gate (``bias_filter.gate_probability``) skips
-    the rest; ``BiasTrack.gated`` is the detector's NIS test."""
+    the rest; ``BiasTrack.gated`` is the detector's NIS test. ``fs``: the recording's rate (needed with
+    the filter's ``noise_rate_hz``)."""
     magnitude_tol_uT = DisturbanceTests().magnitude_tol_uT if magnitude_tol_uT is None else magnitude_tol_uT
     bias_filter = ResidualBiasFilter() if bias_filter is None else bias_filter
     strength = jnp.linalg.norm(field_uT, axis=-1)
     plausible = mask & (jnp.abs(strength - reference_field_uT) <= magnitude_tol_uT)
-    return bias_filter.track(field_uT, reference_field_uT=reference_field_uT, mask=plausible, gated=True)
+    return bias_filter.track(
+        field_uT, reference_field_uT=reference_field_uT, mask=plausible, gated=True, fs=fs
+    )
 
 
 def fuse_disturbance_aware(
@@ -441,6 +445,7 @@ def robust_heading(
             mask=mask,
             magnitude_tol_uT=tests.magnitude_tol_uT,
             bias_filter=bias_filter,
+            fs=fs,
         )
         field, nis_rejected = bias_track.corrected_uT, bias_track.gated
     disturbance, track, mag_heading, gyro_heading = fuse_disturbance_aware(
@@ -496,13 +501,14 @@ class Robust(HeadingFusion):
     rts: bool = eqx.field(default=False, static=True)
     name: ClassVar[str] = "robust"
 
-    def track_bias(self, field_uT, reference_field_uT, walk, bias_filter):
+    def track_bias(self, field_uT, reference_field_uT, walk, bias_filter, fs=None):
         track = held_residual_bias(
             field_uT,
             reference_field_uT=reference_field_uT,
             mask=walk,
             magnitude_tol_uT=self.tests.magnitude_tol_uT,
             bias_filter=bias_filter,
+            fs=fs,
         )
         return track.corrected_uT, track.gated
 

@@ -183,6 +183,7 @@ class BiasFilterConfig:
     initial_std_uT: float = _default(ResidualBiasFilter, "initial_std_uT")
     gate_probability: float = _default(ResidualBiasFilter, "gate_probability")
     redraw: bool = _default(ResidualBiasFilter, "redraw")
+    noise_rate_hz: float | None = None
 
 
 @dataclass

@@ -111,7 +111,7 @@ def read_fit_json(path: str | Path) -> dict[str, float]:
 
 
 def evaluate_ipin(
-    paths: list[Path],
+    paths: list[str | Path],
     params: PdrParams,
     schemes: tuple[str, ...],
     *,
@@ -123,7 +123,7 @@ def evaluate_ipin(
     ``pose_correction_deg`` is the largest walking-direction correction of the walk (`WalkingDirection`:
     0 where the ``pose_changes`` mode found no pose change)."""
     rows = []
-    for number, path in enumerate(paths):
+    for number, path in enumerate(map(Path, paths)):
         recording, reference = load_ipin(path, fs=fs)
         if distort_seed is not None:
             key = jax.random.fold_in(jax.random.PRNGKey(distort_seed), number)

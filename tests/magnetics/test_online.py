@@ -315,3 +315,48 @@ def test_bad_input_raises(kwargs, message):
     arguments = dict(corrected_mag=jnp.ones((10, 3)), reference_field=FIELD_UT) | kwargs
     with pytest.raises(ValueError, match=message):
         track_residual_bias(arguments.pop("corrected_mag"), **arguments)
+
+
+def _resampled_walks(num_50hz: int = 1500):
+    """One tumbling walk at 50 Hz with a field 10 % stronger than the reference (a building's field,
+    which the filter takes for a bias), and the same walk put on a 100 Hz clock by interpolation."""
+    field = tumbling_field(jr.PRNGKey(1), num_50hz) * 1.1 + NOISE_UT * jr.normal(jr.PRNGKey(2), (num_50hz, 3))
+    t50, t100 = np.arange(num_50hz) / 50.0, np.arange(2 * num_50hz - 1) / 100.0
+    field_100 = np.stack([np.interp(t100, t50, np.asarray(field[:, i])) for i in range(3)], axis=1)
+    return field, jnp.asarray(field_100, field.dtype)
+
+
+def test_noise_rate_keeps_the_filter_the_same_in_seconds_on_any_clock():
+    field_50, field_100 = _resampled_walks()
+
+    def std_in_time(rate):
+        bias_filter = ResidualBiasFilter(measurement_std_uT=NOISE_UT, noise_rate_hz=rate)
+        at_50 = bias_filter.track(field_50, reference_field_uT=FIELD_UT, fs=50.0).bias_std_uT
+        at_100 = bias_filter.track(field_100, reference_field_uT=FIELD_UT, fs=100.0).bias_std_uT[::2]
+        return np.asarray(at_50)[50:], np.asarray(at_100)[50:]  # from 1 s on, at the same instants
+
+    # Quoted at 50 Hz, the levels at 100 Hz are σ_ρ/√2 and σ_m·√2: the same random walk and the same
+    # information per second, so the posterior σ follows the same course in time on both clocks.
+    # (Within 11 % while it converges, 1-5 s: the interpolated clock's samples arrive in another pattern.)
+    scaled_50, scaled_100 = std_in_time(50.0)
+    assert np.max(np.abs(scaled_100 / scaled_50 - 1.0)[200:]) < 0.02
+    assert np.max(np.abs(scaled_100 / scaled_50 - 1.0)) < 0.11
+    # Per sample (the paper's reading) the 100 Hz clock doubles both the drift and the information
+    # per second: another filter.
+    plain_50, plain_100 = std_in_time(None)
+    assert np.median(plain_100 / plain_50) > 1.2
+    np.testing.assert_array_equal(plain_50, scaled_50)  # at the quoted rate nothing is scaled
+
+
+def test_noise_rate_scales_the_levels_and_needs_the_rate():
+    bias_filter = ResidualBiasFilter(process_std_uT=0.04, measurement_std_uT=0.7, noise_rate_hz=50.0)
+    process, measurement = bias_filter.noise_at(200.0)
+    assert float(process) == pytest.approx(0.02) and float(measurement) == pytest.approx(1.4)
+    assert [float(v) for v in bias_filter.noise_at(50.0)] == [0.04, 0.7]
+    per_sample = ResidualBiasFilter(process_std_uT=0.04, measurement_std_uT=0.7).noise_at(None)
+    assert [float(v) for v in per_sample] == [0.04, 0.7]  # no rate quoted: per sample at any rate
+    with pytest.raises(ValueError, match=r"track needs the recording's sample rate fs"):
+        bias_filter.track(jnp.ones((10, 3)), reference_field_uT=FIELD_UT)
+    for bad in (0.0, -50.0, float("nan"), "50"):
+        with pytest.raises(ValueError, match=r"noise_rate_hz must be a positive rate in Hz"):
+            ResidualBiasFilter(noise_rate_hz=bad)
