@@ -14,7 +14,7 @@ driven by the heading, `drive_with_heading`, does not).
 - `GyroIntegration`: the gyroscope integrated from the capture's attitude at its first scored frame;
 - `PdrjaxRobust`: pdrjax's own disturbance-aware heading (`pdrjax.pdr.robust_heading`), scored the same way:
   causal (``pdrjax_robust``, ``pdrjax_no_detection``) or smoothed forward and backward over the whole walk
-  (``pdrjax_rts``: offline, unlike every reference).
+  (``pdrjax_rts``, ``pdrjax_rts_no_detection``: offline, unlike every reference).
 
 On a Tyrex walk the gyroscope is Android's calibrated one (`pdrjax.io.calibrated_gyro`, the benchmark's
 ``gyroscope-calibrated`` stream); elsewhere the recording's. Fusion gets it in °/s, the accelerometer in
@@ -324,6 +324,7 @@ PDRJAX_ESTIMATORS: tuple[Estimator, ...] = (
     PdrjaxRobust("pdrjax_robust"),
     PdrjaxRobust("pdrjax_no_detection", detection=False),
     PdrjaxRobust("pdrjax_rts", rts=True),
+    PdrjaxRobust("pdrjax_rts_no_detection", detection=False, rts=True),
 )
 
 

@@ -11,8 +11,8 @@ capture time alignment scored, ``study.warmup_s`` the seconds not scored after t
 
 Estimators: the references (`pdrjax.evaluate.REFERENCE_ESTIMATORS`: Android's rotation vector ``rv``,
 x-io's Fusion AHRS ``fus_ell`` and ``fus_rej``, gyroscope-only ``gyro``) and pdrjax's
-(`pdrjax.evaluate.PDRJAX_ESTIMATORS`: ``pdrjax_robust``, ``pdrjax_no_detection`` and the offline
-``pdrjax_rts``), each with its own
+(`pdrjax.evaluate.PDRJAX_ESTIMATORS`: ``pdrjax_robust``, ``pdrjax_no_detection`` and their offline
+smoothed forms ``pdrjax_rts``, ``pdrjax_rts_no_detection``), each with its own
 settings (see `pdrjax.evaluate.estimators`); pdrjax's align with the ``pdr`` preset's `Alignment` (the
 experiment selects ``pdr=phone``: on walks without a still phase its gyro bias is zero). The Fusion rows
 need ``imufusion`` (``pip install 'pdrjax[eval]'``).

@@ -41,6 +41,7 @@ def test_the_estimators_implement_the_protocol():
         "pdrjax_robust",
         "pdrjax_no_detection",
         "pdrjax_rts",
+        "pdrjax_rts_no_detection",
     ]
     assert not isinstance(np.zeros, Estimator)  # a plain function has no name
 

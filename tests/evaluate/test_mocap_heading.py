@@ -239,18 +239,25 @@ def test_fusion_runs_on_the_excerpt(tyrex):
 def test_pdrjax_estimators_score_beside_the_references_on_the_excerpt(tyrex):
     evaluation = ty.evaluate_walk(tyrex.walk, tyrex.calibs, [GyroIntegration(), *PDRJAX_ESTIMATORS])
     rows = {row["method"]: row for row in evaluation.rows}
-    assert list(rows) == ["gyro", "pdrjax_robust", "pdrjax_no_detection", "pdrjax_rts"]
+    assert list(rows) == [
+        "gyro",
+        "pdrjax_robust",
+        "pdrjax_no_detection",
+        "pdrjax_rts",
+        "pdrjax_rts_no_detection",
+    ]
     # pdrjax's rows cover every scored frame (gyro-only starts at the first one, so has one fewer); on
     # 10 s of a clean walk pdrjax's heading stays within a few degrees of the capture, as gyro-only does.
     scored = evaluation.checks["scored_frames"]
     assert rows["pdrjax_robust"]["n"] == rows["pdrjax_no_detection"]["n"] == scored
-    assert rows["pdrjax_rts"]["n"] == scored
+    assert rows["pdrjax_rts"]["n"] == rows["pdrjax_rts_no_detection"]["n"] == scored
     assert rows["pdrjax_robust"]["rmse_deg"] < 3.0 and rows["pdrjax_no_detection"]["rmse_deg"] < 6.0
-    assert rows["pdrjax_rts"]["rmse_deg"] < 3.0
+    assert rows["pdrjax_rts"]["rmse_deg"] < 3.0 and rows["pdrjax_rts_no_detection"]["rmse_deg"] < 6.0
     # pdrjax's rows also score the per-sample use of the field against the capture; the references'
     # rows have no such columns (they do not say which samples they trusted).
-    for name in ("pdrjax_robust", "pdrjax_no_detection", "pdrjax_rts"):
+    for name in ("pdrjax_robust", "pdrjax_no_detection", "pdrjax_rts", "pdrjax_rts_no_detection"):
         assert rows[name]["mag_tested"] > 0 and 0.0 <= rows[name]["mag_truth_frac"] <= 1.0
     assert rows["pdrjax_no_detection"]["mag_detected_frac"] == 0.0  # it uses every sample
+    assert rows["pdrjax_rts_no_detection"]["mag_detected_frac"] == 0.0
     assert rows["pdrjax_robust"]["mag_detected_frac"] > 0.0
     assert "mag_tested" not in rows["gyro"]

@@ -60,7 +60,10 @@ def test_tyrex_heading_on_the_excerpt(tmp_path):
     ]
     output = run_twice(overrides, tmp_path)
     table = output.table
-    methods = ["rv", "fus_ell", "fus_rej", "gyro", "pdrjax_robust", "pdrjax_no_detection", "pdrjax_rts"]
+    methods = [
+        *("rv", "fus_ell", "fus_rej", "gyro"),
+        *("pdrjax_robust", "pdrjax_no_detection", "pdrjax_rts", "pdrjax_rts_no_detection"),
+    ]
     walk = table[table.walk == "Thibaud_Nexus5_NoDist_Texting"]
     assert list(walk.method) == methods and set(walk.calib) == {"calib_mag_Nexus5_d1"}
     pooled = table[table.walk == "pooled all"]
@@ -90,8 +93,8 @@ def test_tyrex_heading_aligns_pdrjax_estimators_with_its_pdr_preset(tmp_path, mo
     with pytest.raises(Stop):
         run_task(compose([*overrides, "pdr.alignment.tilt_gain=0.07"]), tmp_path, progress=False)
     own = {e.name: e for e in seen["estimators"] if isinstance(e, PdrjaxRobust)}
-    assert set(own) == {"pdrjax_robust", "pdrjax_no_detection", "pdrjax_rts"}
-    assert own["pdrjax_rts"].rts and not own["pdrjax_robust"].rts
+    assert set(own) == {"pdrjax_robust", "pdrjax_no_detection", "pdrjax_rts", "pdrjax_rts_no_detection"}
+    assert own["pdrjax_rts"].rts and own["pdrjax_rts_no_detection"].rts and not own["pdrjax_robust"].rts
     for estimator in own.values():  # configs/pdr/phone.yaml, with the command line's override
         assert isinstance(estimator.alignment.gyro_bias, StillPhaseVectors)
         assert float(estimator.alignment.tilt_gain) == pytest.approx(0.07)
