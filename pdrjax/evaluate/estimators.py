@@ -38,7 +38,7 @@ import numpy as np
 from pdrjax.evaluate.mocap import MocapAlignment, gyro_only_attitude
 from pdrjax.geometry import heading_from_quat
 from pdrjax.io import IpinReference, TyrexReference, calibrated_gyro
-from pdrjax.magnetics import EllipsoidFit, SphereFit
+from pdrjax.magnetics import EllipsoidFit, ResidualBiasFilter, SphereFit
 from pdrjax.pdr import Alignment, FactoryCalibrated, PdrResult, Robust, robust_heading
 from pdrjax.pdr.robust_heading import no_detection
 from pdrjax.pdr.trajectory import closed_loop_error_percent, dead_reckon
@@ -284,12 +284,15 @@ class PdrjaxRobust:
             (``pdr=phone``).
         rts: the filter's forward-backward smoother (`pdrjax.pdr.heading_filter` with ``rts``):
             offline, every heading uses the field before and after it.
+        bias_filter: the residual-bias UKF's settings (used with ``detection``); None: its defaults,
+            per sample. The ``tyrex_heading`` task passes its ``pdr`` preset's.
     """
 
     name: str = "pdrjax_robust"
     detection: bool = True
     alignment: Alignment | None = None
     rts: bool = False
+    bias_filter: ResidualBiasFilter | None = None
 
     def __call__(self, recording: Recording, reference: Any, context: WalkContext | None = None) -> Estimate:
         ellipsoid = _needs(context, "ellipsoid", f"PdrjaxRobust({self.name})")
@@ -304,6 +307,7 @@ class PdrjaxRobust:
             alignment=Alignment(gyro_bias=FactoryCalibrated(), tilt_gain=0.05)
             if self.alignment is None
             else self.alignment,
+            bias_filter=self.bias_filter,
             **options,
         )
         return Estimate.from_quat(

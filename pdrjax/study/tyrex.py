@@ -13,8 +13,9 @@ Estimators: the references (`pdrjax.evaluate.REFERENCE_ESTIMATORS`: Android's ro
 x-io's Fusion AHRS ``fus_ell`` and ``fus_rej``, gyroscope-only ``gyro``) and pdrjax's
 (`pdrjax.evaluate.PDRJAX_ESTIMATORS`: ``pdrjax_robust``, ``pdrjax_no_detection`` and their offline
 smoothed forms ``pdrjax_rts``, ``pdrjax_rts_no_detection``), each with its own
-settings (see `pdrjax.evaluate.estimators`); pdrjax's align with the ``pdr`` preset's `Alignment` (the
-experiment selects ``pdr=phone``: on walks without a still phase its gyro bias is zero). The Fusion rows
+settings (see `pdrjax.evaluate.estimators`); pdrjax's take the ``pdr`` preset's `Alignment` and
+residual-bias filter (the experiment selects ``pdr=phone``: on walks without a still phase its gyro bias
+is zero; its UKF noise levels are quoted at 50 Hz and scaled to the walks' 199 Hz). The Fusion rows
 need ``imufusion`` (``pip install 'pdrjax[eval]'``).
 
 Table: one row per walk × estimator (walk, method, calib, n and the `pdrjax.evaluate.HeadingScore`
@@ -37,6 +38,7 @@ import pandas as pd
 
 from pdrjax.evaluate import PDRJAX_ESTIMATORS, REFERENCE_ESTIMATORS, evaluate_walk, pooled_table
 from pdrjax.evaluate.tyrex import find_calibrations, find_walks
+from pdrjax.magnetics import ResidualBiasFilter
 from pdrjax.pdr import Alignment
 from pdrjax.study.config import Config, build_params, flatten_settings
 from pdrjax.study.provenance import provenance
@@ -72,10 +74,11 @@ def evaluate_tyrex(
     sync: str = "file",
     warmup_s: float = 5.0,
     alignment: Alignment | None = None,
+    bias_filter: ResidualBiasFilter | None = None,
     progress: bool = True,
 ) -> tuple[pd.DataFrame, pd.DataFrame, pd.DataFrame]:
     """Every texting walk of ``directory`` scored: ``(per-walk rows, pooled rows, side checks)``; pdrjax's
-    estimators with ``alignment`` (`PdrjaxRobust`'s default when None)."""
+    estimators with ``alignment`` and ``bias_filter`` (`PdrjaxRobust`'s defaults when None)."""
     try:
         walks = find_walks(directory)
     except FileNotFoundError as error:
@@ -87,7 +90,10 @@ def evaluate_tyrex(
         )
     estimators = [
         *REFERENCE_ESTIMATORS,
-        *(dataclasses.replace(estimator, alignment=alignment) for estimator in PDRJAX_ESTIMATORS),
+        *(
+            dataclasses.replace(estimator, alignment=alignment, bias_filter=bias_filter)
+            for estimator in PDRJAX_ESTIMATORS
+        ),
     ]
     evaluations = []
     for walk in walks:
@@ -115,12 +121,14 @@ def tyrex_heading_task(config: Config, out_dir: Path, *, progress: bool = True) 
     study = config.study
 
     def compute() -> pd.DataFrame:
+        params = build_params(config.pdr)
         rows, pooled, checks = evaluate_tyrex(
             directory,
             extra,
             sync=study.sync,
             warmup_s=study.warmup_s,
-            alignment=build_params(config.pdr).alignment,
+            alignment=params.alignment,
+            bias_filter=params.bias_filter,
             progress=progress,
         )
         write_table(checks, out_dir / "checks.csv")

@@ -98,6 +98,7 @@ def test_tyrex_heading_aligns_pdrjax_estimators_with_its_pdr_preset(tmp_path, mo
     for estimator in own.values():  # configs/pdr/phone.yaml, with the command line's override
         assert isinstance(estimator.alignment.gyro_bias, StillPhaseVectors)
         assert float(estimator.alignment.tilt_gain) == pytest.approx(0.07)
+        assert estimator.bias_filter.noise_rate_hz == 50.0  # the preset's residual-bias filter too
 
 
 def test_disturbance_mc_one_short_walk(tmp_path):
