@@ -140,7 +140,13 @@ def _rts_pass(state, predicted, mask, dt):
         a00, a01 = f00[k] - dt * f01[k], f01[k]
         a10, a11 = f01[k] - dt * f11[k], f11[k]
         det = q00[k + 1] * q11[k + 1] - q01[k + 1] ** 2
-        i00, i01, i11 = q11[k + 1] / det, -q01[k + 1] / det, q00[k + 1] / det
+        # A bias without uncertainty (initial σ and random walk both 0) makes P_p singular: then its
+        # pseudo-inverse, which leaves the bias alone.
+        singular = ~(det > 0)
+        safe_det = jnp.where(singular, 1.0, det)
+        i00 = jnp.where(singular, 1.0 / q00[k + 1], q11[k + 1] / safe_det)
+        i01 = jnp.where(singular, 0.0, -q01[k + 1] / safe_det)
+        i11 = jnp.where(singular, 0.0, q00[k + 1] / safe_det)
         c00, c01 = a00 * i00 + a01 * i01, a00 * i01 + a01 * i11
         c10, c11 = a10 * i00 + a11 * i01, a10 * i01 + a11 * i11
         d_heading = geometry.angle_diff(s_heading, prior_heading[k + 1])

@@ -317,6 +317,10 @@ def test_smoothed_heading_filter_ignores_padding_and_is_differentiable():
 
     gradient = jax.grad(loss)(1.0)
     assert np.isfinite(float(gradient)) and float(gradient) != 0.0
+    # A bias held at zero (no prior σ, no random walk): the smoother leaves it there, finite.
+    fixed = HeadingFilterParams(initial_bias_std_rad_s=0.0, bias_walk_rad_s_sqrt_s=0.0)
+    held = heading_filter(gyro, mag, trusted, FS, initial_heading=truth[0], params=fixed, rts=True)
+    assert np.isfinite(np.asarray(held.heading_rad)).all() and not np.asarray(held.bias_rad_s).any()
 
 
 @pytest.fixture(scope="module")
