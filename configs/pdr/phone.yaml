@@ -30,7 +30,8 @@ calibration:
 # A phone turned in the hand (portrait to landscape, turned round, or slowly by the hand) turns the
 # device heading while the walker goes straight on: the steps' acceleration axis tells the two apart
 # (pdrjax.pdr.WalkingDirection), followed continuously (mode: pose_changes corrects only turns of more
-# than 60 deg and leaves a walk in one pose exactly as it was).
+# than 60 deg and leaves a walk in one pose exactly as it was; mode: trailing follows it from earlier
+# steps only, for real time).
 walking_direction:
   enabled: true
   mode: continuous

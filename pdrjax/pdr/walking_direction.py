@@ -44,6 +44,15 @@ experiment=ipin_eval data.path=DIR``, against ``pdr.walking_direction.mode=pose_
 exact on a walk in one pose: the step-axis estimate's own noise (a few degrees over ``window_steps``
 steps) enters the heading.
 
+**Trailing mode** (``mode="trailing"``): the continuous correction in real time. The average runs over
+the current and the ``window_steps − 1`` previous steps, the start's average over the first
+``2 · window_steps`` steps seen so far, and the exclusions look only at the previous step (a step right
+before a turn or a pause still counts): a step's correction is final once its own axis is, i.e.
+``half_window_s + lag_s`` (0.72 s) after it. It follows a turn in the hand about ``window_steps / 2``
+steps later than the centred average: on the eight IPIN development logs the online scheme closes at
+3.54 % instead of 3.36 % (``... experiment=ipin_eval data.path=DIR pdr.walking_direction.mode=trailing``),
+on ``experiment=pose_changes`` (90° turns) at 1.98 % instead of 0.98 %.
+
 The walking heading is the fused device heading plus ``δ``. Limits: in the ``pose_changes`` mode a
 pose change smaller than the threshold is not seen, and one made while the walker also turns sharply is
 found a few steps late; poses in which the phone's forward axis is near vertical (a phone at the ear, in
@@ -71,7 +80,7 @@ from pdrjax.pdr.filtering import window_sums
 
 __all__ = ["StepAxes", "WalkingDirection", "step_axes", "straight_steps", "walking_steps"]
 
-MODES = ("pose_changes", "continuous")
+MODES = ("pose_changes", "continuous", "trailing")
 """`WalkingDirection.mode`s."""
 
 
@@ -183,29 +192,41 @@ def _neighbours(x: Array, fill) -> tuple[Array, Array]:
 
 
 def walking_steps(
-    step_index: Int[ArrayLike, " S"], step_mask: Bool[ArrayLike, " S"], max_gap: Float[ArrayLike, ""]
+    step_index: Int[ArrayLike, " S"],
+    step_mask: Bool[ArrayLike, " S"],
+    max_gap: Float[ArrayLike, ""],
+    *,
+    look_ahead: bool = True,
 ) -> Bool[Array, " S"]:
     """The real steps inside a run of walking: within ``max_gap`` samples of the previous and of the
     next real step (the first and last step of the walk need only the one neighbour they have; a lone
-    step is none). ``step_mask`` marks a prefix of real steps, as `pdrjax.pdr.Steps`' does."""
+    step is none). ``step_mask`` marks a prefix of real steps, as `pdrjax.pdr.Steps`' does. Without
+    ``look_ahead`` (causal) only the previous step counts: the first step of a run is left out."""
     index, step_mask = jnp.asarray(step_index), jnp.asarray(step_mask)
     max_gap = jnp.asarray(max_gap, float)
     previous, following = _neighbours(index, 0)
     has_previous, has_next = _neighbours(step_mask, False)
     close_previous = ~has_previous | ((index - previous).astype(max_gap.dtype) <= max_gap)
+    if not look_ahead:
+        return step_mask & has_previous & close_previous
     close_next = ~has_next | ((following - index).astype(max_gap.dtype) <= max_gap)
     return step_mask & (has_previous | has_next) & close_previous & close_next
 
 
 def straight_steps(
-    turn_rad: Float[ArrayLike, " S"], step_mask: Bool[ArrayLike, " S"], max_turn_rad: Float[ArrayLike, ""]
+    turn_rad: Float[ArrayLike, " S"],
+    step_mask: Bool[ArrayLike, " S"],
+    max_turn_rad: Float[ArrayLike, ""],
+    *,
+    look_ahead: bool = True,
 ) -> Bool[Array, " S"]:
     """Steps away from turns: neither their own window nor a neighbouring real step's turns the device
     by more than ``max_turn_rad`` (a turn on the spot disturbs the steps either side of it too: they
-    read up to 180° off). Padding steps are never turns."""
+    read up to 180° off). Padding steps are never turns. Without ``look_ahead`` (causal) the next step
+    is not looked at."""
     straight = (jnp.abs(jnp.asarray(turn_rad)) <= max_turn_rad) | ~jnp.asarray(step_mask)
     before, after = _neighbours(straight, True)
-    return straight & before & after
+    return straight & before & (after | (not look_ahead))
 
 
 class WalkingDirection(eqx.Module):
@@ -215,8 +236,9 @@ class WalkingDirection(eqx.Module):
         enabled: apply it (static; the paper's waist-mounted preset does not, the phone preset does).
         mode: ``"pose_changes"`` (static, default): ``δ`` changes only at pose changes (step 3 of the
             module docstring), a walk in one pose is left exactly as it was; ``"continuous"``: ``δ`` is
-            the averaged misalignment at every step (a hand that slowly turns the phone).
-        window_steps: steps in the centred average of the misalignment (static).
+            the averaged misalignment at every step (a hand that slowly turns the phone);
+            ``"trailing"``: the same from the current and earlier steps only (real time).
+        window_steps: steps in the (centred, or trailing) average of the misalignment (static).
         persist_steps: consecutive steps the average must depart for a pose change (static).
         threshold_rad: the departure that counts, rad (default 60°: a phone turned from portrait to
             landscape turns by 90°).
@@ -279,20 +301,24 @@ class WalkingDirection(eqx.Module):
             lag_s=self.lag_s,
         )
         axes = jax.tree.map(jax.lax.stop_gradient, axes)
-        walking = walking_steps(step_index, step_mask, jnp.asarray(fs, dtype) * self.max_step_gap_s)
-        regular = walking & straight_steps(axes.turn_rad, step_mask, self.max_turn_rad)
-        weight = jnp.where(regular, axes.anisotropy, 0.0)
+        causal = self.mode == "trailing"
+        max_gap = jnp.asarray(fs, dtype) * self.max_step_gap_s
+        walking = walking_steps(step_index, step_mask, max_gap, look_ahead=not causal)
+        straight = straight_steps(axes.turn_rad, step_mask, self.max_turn_rad, look_ahead=not causal)
+        weight = jnp.where(walking & straight, axes.anisotropy, 0.0)
         phasor = stack_last(weight * jnp.cos(axes.misalignment_rad), weight * jnp.sin(axes.misalignment_rad))
         size = step_mask.shape[0]
         position = jnp.arange(size)
-        half = self.window_steps // 2
-        centred = window_sums(phasor)(position - half, position - half + self.window_steps)
-        averaged = jnp.arctan2(centred[:, 1], centred[:, 0])
-        first = jnp.cumsum(step_mask.astype(jnp.int32)) <= 2 * self.window_steps
-        start = jnp.sum(jnp.where((first & step_mask)[:, None], phasor, 0.0), axis=0)
-        relative = angle_diff(averaged, jnp.arctan2(start[1], start[0]))
-        usable = step_mask & (jnp.hypot(centred[:, 0], centred[:, 1]) > 0)
-        if self.mode == "continuous":
+        begin = position - (self.window_steps - 1 if causal else self.window_steps // 2)
+        summed = window_sums(phasor)(begin, begin + self.window_steps)
+        averaged = jnp.arctan2(summed[:, 1], summed[:, 0])
+        first = (jnp.cumsum(step_mask.astype(jnp.int32)) <= 2 * self.window_steps) & step_mask
+        reference = jnp.where(first[:, None], phasor, 0.0)
+        # The start's average: over the first 2·window steps, or causally over those seen so far.
+        start = jnp.cumsum(reference, axis=0) if causal else jnp.sum(reference, axis=0)[None, :]
+        relative = angle_diff(averaged, jnp.arctan2(start[:, 1], start[:, 0]))
+        usable = step_mask & (jnp.hypot(summed[:, 0], summed[:, 1]) > 0)
+        if self.mode in ("continuous", "trailing"):
             # Steps whose whole window was left out (a turn, a pause) keep the last usable average (0
             # before the first).
             last = jax.lax.cummax(jnp.where(usable, position, -1))

@@ -219,7 +219,7 @@ class CalibrationConfig:
 @dataclass
 class WalkingDirectionConfig:
     """`WalkingDirection` fields: ``enabled`` (the phone preset's walking-direction correction of the
-    heading), ``mode`` (``pose_changes`` or ``continuous``) and its detection settings."""
+    heading), ``mode`` (``pose_changes``, ``continuous`` or ``trailing``) and its detection settings."""
 
     enabled: bool = _default(WalkingDirection, "enabled")
     mode: str = _default(WalkingDirection, "mode")

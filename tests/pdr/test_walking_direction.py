@@ -17,6 +17,7 @@ from pdrjax.sim import simulate
 
 ON = PdrParams(walking_direction=WalkingDirection(enabled=True))
 CONTINUOUS = PdrParams(walking_direction=WalkingDirection(enabled=True, mode="continuous"))
+TRAILING = PdrParams(walking_direction=WalkingDirection(enabled=True, mode="trailing"))
 
 
 def _session(changes=(), seed=0, change_s=None):
@@ -123,7 +124,7 @@ def test_a_turn_smaller_than_the_threshold_is_not_a_pose_change():
     assert np.all(np.asarray(run(recording, ON, "initial").pose_correction_rad) == 0)
 
 
-@pytest.mark.parametrize("params", [ON, CONTINUOUS], ids=["pose_changes", "continuous"])
+@pytest.mark.parametrize("params", [ON, CONTINUOUS, TRAILING], ids=["pose_changes", "continuous", "trailing"])
 def test_it_runs_under_vmap_over_walks(params):
     sessions = [_session([[30.0, math.pi / 2]], seed=s)[0] for s in (0, 1)]
     batch = jax.tree.map(lambda *x: jnp.stack(x), *sessions)
@@ -174,6 +175,30 @@ def test_continuous_mode_on_a_walk_in_one_pose_adds_only_the_step_axis_noise():
     assert np.all(np.abs(correction) < math.radians(10)) and np.any(correction != 0)
 
 
+def test_trailing_mode_follows_the_slow_turn_from_earlier_steps_only():
+    recording, _ = _session([[20.0, math.radians(35)]], change_s=15.0)  # the hand turns 20 → 35 s
+    exact = run(recording, TRAILING, "gyro_only")
+    correction, times = _correction(exact), _walk_times(recording, exact)
+    assert np.all(np.abs(correction[times < 15.0]) < math.radians(10))
+    after = correction[times > 40.0] + math.radians(35)
+    assert np.all(np.abs(after) < math.radians(10)) and abs(np.mean(after)) < math.radians(6)
+    # Real time: spoil the accelerometer from 30 s on; every correction up to 29.2 s stays to the bit
+    # (the latency is the step axis's window after the step, half_window_s + lag_s = 0.72 s). The
+    # centred average of the continuous mode looks four steps ahead and moves.
+    walk_start = float(recording.t[np.argmax(np.asarray(recording.walk))])
+    spoilt = recording.t[:, None] > walk_start + 30.0
+    noise = 3.0 * jax.random.normal(jax.random.PRNGKey(5), recording.acc.shape, recording.acc.dtype)
+    damaged = eqx.tree_at(lambda r: r.acc, recording, jnp.where(spoilt, recording.acc + noise, recording.acc))
+    for params, moves in ((TRAILING, False), (CONTINUOUS, True)):
+        before, after_damage = run(recording, params, "gyro_only"), run(damaged, params, "gyro_only")
+        early = _walk_times(recording, before) < 29.2
+        np.testing.assert_array_equal(
+            _walk_times(damaged, after_damage)[: early.sum()], _walk_times(recording, before)[early]
+        )
+        changed = np.abs(_correction(after_damage)[: early.sum()] - _correction(before)[early]).max()
+        assert (changed > math.radians(0.5)) if moves else changed == 0.0
+
+
 def test_isolated_steps_do_not_count_as_walking():
     # At 50 Hz, a step every 0.5 s, a pause of 8 s with one lone step, walking again; then padding. The
     # steps either side of the pause have only one close neighbour: out too.
@@ -182,6 +207,9 @@ def test_isolated_steps_do_not_count_as_walking():
     walking = np.asarray(walking_steps(index, mask, 50.0 * 1.0))
     np.testing.assert_array_equal(walking, [1, 1, 1, 0, 0, 0, 1, 1, 1, 0, 0])
     assert not np.asarray(walking_steps(jnp.asarray([10, 0]), jnp.asarray([True, False]), 50.0)).any()
+    # Causally a step needs a previous one close enough: the first step of each run is out, the last in.
+    causal = np.asarray(walking_steps(index, mask, 50.0, look_ahead=False))
+    np.testing.assert_array_equal(causal, [0, 1, 1, 1, 0, 0, 1, 1, 1, 0, 0])
 
 
 def test_steps_next_to_a_turn_do_not_count_as_straight():
@@ -190,6 +218,9 @@ def test_steps_next_to_a_turn_do_not_count_as_straight():
     mask = jnp.asarray([True] * 8 + [False] * 2)
     straight = np.asarray(straight_steps(turn, mask, math.radians(30.0)))
     np.testing.assert_array_equal(straight[:8], [0, 0, 1, 0, 0, 0, 1, 1])
+    # Causally the next step's turn is not known yet: only the step after a turn is out.
+    causal = np.asarray(straight_steps(turn, mask, math.radians(30.0), look_ahead=False))
+    np.testing.assert_array_equal(causal[:8], [0, 0, 1, 1, 0, 0, 1, 1])
 
 
 @pytest.mark.parametrize(
@@ -202,7 +233,7 @@ def test_steps_next_to_a_turn_do_not_count_as_straight():
         ("half_window_s", 0.0, "half_window_s must be positive"),
         ("lag_s", -0.1, "lag_s must be positive"),
         ("max_step_gap_s", 0.0, "max_step_gap_s must be positive"),
-        ("mode", "smooth", r"mode must be one of \('pose_changes', 'continuous'\), got 'smooth'"),
+        ("mode", "smooth", r"mode must be one of \('pose_changes', 'continuous', 'trailing'\), got 'smooth'"),
     ],
 )
 def test_bad_settings_are_named(field, value, message):

@@ -68,6 +68,8 @@ def test_strategies_are_chosen_by_name():
     assert not phone.fusion.rts
     _, smoothed = build(compose(["pdr=phone", "pdr.fusion.rts=true"]))
     assert isinstance(smoothed.fusion, Robust) and smoothed.fusion.rts
+    _, real_time = build(compose(["pdr=phone", "pdr.walking_direction.mode=trailing"]))
+    assert real_time.walking_direction.mode == "trailing"
     with pytest.raises(ValueError, match=r"pdr\.fusion\.rts .*pdr\.fusion\.rule=robust"):
         compose(["pdr.fusion.rts=true"])  # the paper preset's Eq. 33 has no filter to smooth
 
