@@ -297,9 +297,9 @@ class PdrjaxRobust:
     def __call__(self, recording: Recording, reference: Any, context: WalkContext | None = None) -> Estimate:
         ellipsoid = _needs(context, "ellipsoid", f"PdrjaxRobust({self.name})")
         gyr = jnp.asarray(_gyro(recording, reference), recording.gyr.dtype)
-        options = {"fusion": Robust()} if self.detection else no_detection()
-        fusion = options["fusion"]
-        options["fusion"] = Robust(tests=fusion.tests, filter=fusion.filter, rts=self.rts)
+        options = {} if self.detection else no_detection()
+        base = options.pop("fusion", Robust())
+        fusion = Robust(tests=base.tests, filter=base.filter, rts=self.rts)
         out = robust_heading(
             eqx.tree_at(lambda r: r.gyr, recording, gyr),
             ellipsoid,
@@ -307,6 +307,7 @@ class PdrjaxRobust:
             alignment=Alignment(gyro_bias=FactoryCalibrated(), tilt_gain=0.05)
             if self.alignment is None
             else self.alignment,
+            fusion=fusion,
             bias_filter=self.bias_filter,
             **options,
         )

@@ -131,8 +131,7 @@ def _rts_pass(state, predicted, mask, dt):
     ``predicted`` (heading, bias, P00, P01, P11 per sample; F = [[1, −dt], [0, 1]]). A sample outside
     ``mask`` held the state, so the smoothed state passes through it unchanged."""
     heading, bias, f00, f01, f11 = state
-    _, _, q00, q01, q11 = predicted
-    prior_heading, prior_bias = predicted[0], predicted[1]
+    prior_heading, prior_bias, q00, q01, q11 = predicted
 
     def back(carry, k):
         s_heading, s_bias, s00, s01, s11 = carry
@@ -239,8 +238,9 @@ def heading_filter(
         use = ok & valid & ((nis < p.innovation_gate) | reacquiring)
         k0, k1 = q00 / s, q01 / s
         wanted = jnp.abs(k0 * innovation)
-        scale = jnp.where(wanted > max_correction, max_correction / jnp.maximum(wanted, max_correction), 1.0)
-        scale = jnp.ones_like(scale) if rts else scale  # no cap on the smoother's forward pass
+        # No cap on the smoother's forward pass.
+        capped = jnp.where(wanted > max_correction, max_correction / jnp.maximum(wanted, max_correction), 1.0)
+        scale = 1.0 if rts else capped
         # While slewing (correction capped) the innovation is mostly the correction not yet applied: it
         # says nothing about the bias, so the bias learns only from uncapped updates.
         k0, k1 = jnp.where(use, scale * k0, 0.0), jnp.where(use & (scale == 1.0), k1, 0.0)
@@ -254,7 +254,8 @@ def heading_filter(
         new = (geometry.wrap_angle(prior + k0 * innovation), bias + k1 * innovation, n00, n01, n11)
         held = (heading, bias, p00, p01, p11)
         state = jax.tree_util.tree_map(lambda a, b: jnp.where(valid, a, b), new, held)
-        predicted = (prior, bias, q00, q01, q11)  # what the smoother compares the next posterior with
+        # The smoother also needs the prediction it compares the next posterior with.
+        predicted = (prior, bias, q00, q01, q11) if rts else ()
         outputs = (state, predicted, use, rejected, k0 * innovation)
         return (*state, run), outputs
 

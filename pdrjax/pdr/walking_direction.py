@@ -226,7 +226,9 @@ def straight_steps(
     is not looked at."""
     straight = (jnp.abs(jnp.asarray(turn_rad)) <= max_turn_rad) | ~jnp.asarray(step_mask)
     before, after = _neighbours(straight, True)
-    return straight & before & (after | (not look_ahead))
+    if not look_ahead:
+        return straight & before
+    return straight & before & after
 
 
 class WalkingDirection(eqx.Module):
