@@ -89,6 +89,7 @@ def gyro_attitude(
     *,
     acc: Float[Array, "T 3"] | None = None,
     tilt_gain: Float[ArrayLike, ""] = 0.0,
+    bias_gain: Float[ArrayLike, ""] = 0.0,
 ) -> Float[Array, "T 4"]:
     """Quaternion attitude propagated by the bias-corrected gyro (paper Eq. 31–32).
 
@@ -103,6 +104,13 @@ def gyro_attitude(
     stop drifting; it is perpendicular to the vertical, so it does not turn the heading. Walking
     accelerations average out when ``1/k`` spans several steps (k ≈ 0.02–0.1 rad/s).
 
+    With ``bias_gain`` ``k_I`` > 0 the correction also has Mahony's integral term: a gyro bias ``b̂``
+    estimated online, ``db̂/dt = −k_I (f̂ × v̂)`` (from 0 at ``start_index``), subtracted besides ``bias``.
+    A proportional term alone leaves a standing tilt error of ``|b_⊥| / k`` for a bias ``b_⊥`` across
+    the vertical (0.36 °/s and k = 0.1: 3.6°), which the tilted field turns into a heading error; the
+    integral removes it. It learns only the bias across the vertical at the attitudes the walk visits:
+    the heading's own bias (about the vertical) stays unobserved while the phone is held in one tilt.
+
     Without the correction the attitude is a running product of per-sample rotations, computed as a
     parallel prefix product (`_prefix_attitude`) instead of a loop over the samples when that is known
     before tracing: ``acc`` None, or a concrete zero ``tilt_gain`` (the same product, rounded in another
@@ -111,9 +119,11 @@ def gyro_attitude(
     """
     start = jnp.asarray(start_index)
     bias = jnp.asarray(bias, gyr.dtype)
-    if acc is None or (not is_traced(tilt_gain) and float(tilt_gain) == 0.0):
+    concrete_zero = lambda gain: not is_traced(gain) and float(gain) == 0.0  # noqa: E731
+    if acc is None or (concrete_zero(tilt_gain) and concrete_zero(bias_gain)):
         return _prefix_attitude(initial, gyr, dt, bias, start)
-    return _looped_attitude(initial, gyr, dt, bias, start, acc, jnp.asarray(tilt_gain, gyr.dtype))
+    gains = (jnp.asarray(tilt_gain, gyr.dtype), jnp.asarray(bias_gain, gyr.dtype))
+    return _looped_attitude(initial, gyr, dt, bias, start, acc, *gains)
 
 
 def _prefix_attitude(initial: Array, gyr: Array, dt, bias: Array, start: Array) -> Array:
@@ -134,21 +144,26 @@ def _prefix_attitude(initial: Array, gyr: Array, dt, bias: Array, start: Array) 
     return jnp.concatenate([initial[None, :], propagated])
 
 
-def _looped_attitude(initial, gyr, dt, bias, start, acc, gain) -> Array:
-    """`gyro_attitude` as the loop of its definition, tilt correction included."""
+def _looped_attitude(initial, gyr, dt, bias, start, acc, gain, bias_gain=0.0) -> Array:
+    """`gyro_attitude` as the loop of its definition, tilt correction (and its integral) included."""
     up = jnp.array([0.0, 0.0, 1.0], gyr.dtype)
+    dt = jnp.asarray(dt, gyr.dtype)
 
-    def step(q, inputs):
+    def step(carry, inputs):
+        q, learned = carry
         omega, f, k = inputs
-        q = jnp.where(k <= start, initial, q)
+        before = k <= start
+        q = jnp.where(before, initial, q)
         f_norm = jnp.linalg.norm(f)
         f_unit = f / jnp.where(f_norm > 0, f_norm, 1.0)
         up_body = geometry.quat_rotate(geometry.quat_conjugate(q), up)
-        correction = gain * jnp.cross(f_unit, up_body)
-        return geometry.quat_propagate(q, omega - bias + correction, dt), q
+        error = jnp.cross(f_unit, up_body)
+        learned = jnp.where(before, 0.0, learned - bias_gain * dt * error)
+        rate = omega - bias - learned + gain * error
+        return (geometry.quat_propagate(q, rate, dt), learned), q
 
     steps = jnp.arange(gyr.shape[0], dtype=start.dtype)
-    _, attitude = jax.lax.scan(step, initial, (gyr, acc, steps))
+    _, attitude = jax.lax.scan(step, (initial, jnp.zeros(3, gyr.dtype)), (gyr, acc, steps))
     return attitude
 
 
@@ -277,6 +292,9 @@ class Alignment(eqx.Module):
         gyro_bias: a `GyroBiasSource` (default `StillPhaseMean`, the paper's).
         tilt_gain: gravity-aided roll/pitch correction of `gyro_attitude`, rad/s per unit of tilt
             error; 0, the paper's, is pure gyro propagation.
+        bias_gain: the integral term of that correction (`gyro_attitude`'s ``bias_gain``, 1/s²): the
+            gyro bias across the vertical learned online during the walk, on top of ``gyro_bias``'s
+            estimate before it; 0, the paper's, learns none.
         declination_rad: magnetic declination added to every magnetic heading (east positive), rad.
         fallback_s: without a still phase of at least two samples before the start, the initial tilt
             and heading are the means over the first ``fallback_s`` seconds from the start (static).
@@ -284,6 +302,7 @@ class Alignment(eqx.Module):
 
     gyro_bias: GyroBiasSource = eqx.field(default_factory=StillPhaseMean)
     tilt_gain: Float[Array, ""] = number(0.0)
+    bias_gain: Float[Array, ""] = number(0.0)
     declination_rad: Float[Array, ""] = number(0.0)
     fallback_s: float = eqx.field(default=0.5, static=True)
 
@@ -294,18 +313,20 @@ class Alignment(eqx.Module):
                 f"{', '.join(c.__name__ for c in GYRO_BIAS_SOURCES.values())}), got {self.gyro_bias!r}"
             )
         require(self, "tilt_gain", lambda v: v >= 0, "≥ 0 (rad/s)")
+        require(self, "bias_gain", lambda v: v >= 0, "≥ 0 (1/s²)")
         if not self.fallback_s > 0:
             raise ValueError(f"Alignment: fallback_s must be positive, got {self.fallback_s}")
 
     def with_constant_zero_gain(self) -> Alignment:
-        """This alignment with a concrete zero ``tilt_gain`` held as the Python constant 0.0 (else
-        unchanged). A jitted pipeline then knows before tracing that there is no tilt correction, and
-        `gyro_attitude` takes its prefix product; a zero that is an array leaf is traced and runs the loop.
-        For values that stay fixed across calls (a constant is part of the compiled program)."""
-        gain = self.tilt_gain
-        if is_traced(gain) or jnp.ndim(gain) != 0 or float(gain) != 0.0:
+        """This alignment with a concrete zero ``tilt_gain`` and ``bias_gain`` held as the Python
+        constants 0.0 (else unchanged). A jitted pipeline then knows before tracing that there is no tilt
+        correction, and `gyro_attitude` takes its prefix product; a zero that is an array leaf is traced
+        and runs the loop. For values that stay fixed across calls (a constant is part of the compiled
+        program)."""
+        gains = (self.tilt_gain, self.bias_gain)
+        if any(is_traced(g) or jnp.ndim(g) != 0 or float(g) != 0.0 for g in gains):
             return self
-        return eqx.tree_at(lambda alignment: alignment.tilt_gain, self, 0.0)
+        return eqx.tree_at(lambda alignment: (alignment.tilt_gain, alignment.bias_gain), self, (0.0, 0.0))
 
     @eqx.filter_jit
     def bias(
@@ -350,6 +371,7 @@ class Alignment(eqx.Module):
             start_index=start,
             acc=acc,
             tilt_gain=self.tilt_gain,
+            bias_gain=self.bias_gain,
         )
         return attitude, heading0
 

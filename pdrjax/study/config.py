@@ -196,6 +196,7 @@ class AlignmentConfig:
 
     gyro_bias: str = "still"
     tilt_gain: float = _default(Alignment, "tilt_gain")
+    bias_gain: float = _default(Alignment, "bias_gain")
     declination_rad: float | None = None
     fallback_s: float = _default(Alignment, "fallback_s")
     bias_window_s: float = _default(StillPhaseVectors, "window_s")

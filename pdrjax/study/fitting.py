@@ -49,6 +49,7 @@ DEFAULT_BOUNDS: dict[str, tuple[float, float]] = {
     "bias_filter.process_std_uT": (1e-3, 1.0),
     "bias_filter.measurement_std_uT": (0.05, 5.0),
     "alignment.tilt_gain": (0.0, 1.0),
+    "alignment.bias_gain": (0.0, 0.05),
 }
 """Physically sensible ranges of each fittable parameter, by its path in `PdrParams` (override or add
 others with ``bounds=``)."""

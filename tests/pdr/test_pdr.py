@@ -109,6 +109,56 @@ def test_tilt_correction_pulls_roll_and_pitch_to_gravity():
     np.testing.assert_allclose(zero_gain, plain, atol=1e-15)
 
 
+def test_tilt_correction_integral_learns_the_bias_across_the_vertical():
+    """Mahony's integral term (``bias_gain``): the standing tilt error of the proportional correction
+    (about bias / gain) goes, the learned bias converges to the gyro's across the vertical, and the part
+    along the vertical, which gravity cannot see, is left to turn the heading as before."""
+    roll, pitch, heading = 0.3, -0.2, 1.0
+    truth = geometry.quat_from_euler(roll, pitch, heading)
+    up_body = geometry.quat_rotate(geometry.quat_conjugate(truth), jnp.array([0.0, 0.0, 1.0]))
+    num = 12001  # 120 s at 100 Hz, held still
+    acc = jnp.broadcast_to(G * up_body, (num, 3))
+    bias = jnp.array([0.006, -0.004, 0.002])  # rad/s: 0.34, −0.23, 0.11 °/s
+    gyr = jnp.broadcast_to(bias, (num, 3))
+
+    def tilt_error(attitude):
+        estimated_up = geometry.quat_rotate(geometry.quat_conjugate(attitude), jnp.array([0.0, 0.0, 1.0]))
+        return jnp.arccos(jnp.clip(estimated_up @ up_body, -1.0, 1.0))
+
+    kwargs = dict(acc=acc, tilt_gain=0.1)
+    proportional = gyro_attitude(truth, gyr, 0.01, jnp.zeros(3), **kwargs)
+    integral = gyro_attitude(truth, gyr, 0.01, jnp.zeros(3), **kwargs, bias_gain=0.01)
+    across = bias - (bias @ up_body) * up_body
+    standing = float(jnp.linalg.norm(across)) / 0.1
+    np.testing.assert_allclose(float(tilt_error(proportional[-1])), standing, rtol=0.02)
+    assert float(tilt_error(integral[-1])) < 0.01 * standing
+    # The heading turns at the bias's vertical component either way (gravity does not see it).
+    drift = -float(bias @ up_body) * 120.0
+    for attitude in (proportional, integral):
+        turned = geometry.wrap_angle(geometry.heading_from_quat(attitude[-1]) - heading)
+        np.testing.assert_allclose(float(turned), drift, atol=0.1 * abs(drift))
+    # A zero integral gain is the proportional correction exactly; negative gains are named.
+    zero = gyro_attitude(truth, gyr, 0.01, jnp.zeros(3), **kwargs, bias_gain=0.0)
+    np.testing.assert_array_equal(zero, proportional)
+    with pytest.raises(ValueError, match="bias_gain must be ≥ 0"):
+        Alignment(bias_gain=-0.01)
+    # Differentiable in the gain; held as constants only when both gains are zero.
+    grad = jax.grad(
+        lambda k: jnp.sum(
+            tilt_error(
+                gyro_attitude(
+                    truth, gyr[:2000], 0.01, jnp.zeros(3), acc=acc[:2000], tilt_gain=0.1, bias_gain=k
+                )
+            )
+        )
+    )(0.01)
+    assert np.isfinite(float(grad)) and float(grad) < 0.0
+    assert Alignment(tilt_gain=0.0, bias_gain=0.0).with_constant_zero_gain().bias_gain == 0.0
+    assert isinstance(Alignment(tilt_gain=0.0, bias_gain=0.0).with_constant_zero_gain().bias_gain, float)
+    kept = Alignment(tilt_gain=0.0, bias_gain=0.01)
+    assert kept.with_constant_zero_gain() is kept
+
+
 def test_attitude_without_tilt_correction_is_the_loop_computed_as_a_prefix_product():
     """The parallel prefix product (no tilt correction) against the loop of the definition: the same
     attitude to round-off, the initial attitude held up to and including the start index."""
