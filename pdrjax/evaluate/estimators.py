@@ -308,7 +308,7 @@ class PdrjaxRobust:
             if self.alignment is None
             else self.alignment,
             fusion=fusion,
-            bias_filter=self.bias_filter,
+            bias_filter=ResidualBiasFilter() if self.bias_filter is None else self.bias_filter,
             **options,
         )
         return Estimate.from_quat(

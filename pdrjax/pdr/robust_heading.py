@@ -406,13 +406,16 @@ def robust_heading(
             it has no walk phase).
         fit: the magnetometer calibration (`pdrjax.magnetics.fit_ellipsoid`, e.g. of a separate
             calibration recording); None uses the raw readings.
-        fusion: the detector's thresholds and the filter's noise levels (default `Robust()`).
+        fusion: the detector's thresholds and the filter's noise levels (default: the recording's
+            preset's, `pdrjax.pdr.preset_params`, when that is a `Robust` (the phone preset's), else
+            `Robust()`: the paper preset fuses by Eq. 33).
         alignment: initial alignment, gyro bias, tilt correction and declination (default: the
-            recording's preset's, `pdrjax.pdr.preset_params`; the paper's is still-phase gyro bias, no
-            tilt correction; for phones e.g.
-            ``Alignment(gyro_bias=StillPhaseVectors(), tilt_gain=0.1)`` with a still phase before the
-            walk, ``Alignment(gyro_bias=FactoryCalibrated(), tilt_gain=0.05)`` without one).
-        bias_filter: the residual-bias UKF's settings (default `ResidualBiasFilter()`).
+            recording's preset's; the paper's is still-phase gyro bias, no tilt correction; for phones
+            e.g. ``Alignment(gyro_bias=StillPhaseVectors(), tilt_gain=0.1)`` with a still phase before
+            the walk, ``Alignment(gyro_bias=FactoryCalibrated(), tilt_gain=0.05)`` without one).
+        bias_filter: the residual-bias UKF's settings (default: the recording's preset's; the phone
+            preset quotes its noise levels at 50 Hz). With every default, `robust_heading` and
+            `pdrjax.pdr.run` treat a recording alike.
         residual_bias: track the residual bias with the UKF, learning only from samples that pass the
             magnitude test; its innovation gate is the detector's NIS test.
         reference_field_uT, reference_dip_rad: the undisturbed field; default: the fit's field strength
@@ -420,11 +423,14 @@ def robust_heading(
             whose strength passes the magnitude test (the undisturbed majority's; it looks at the whole
             walk, so give a reference, e.g. from a geomagnetic model, for a strictly causal run).
     """
-    fusion = Robust() if fusion is None else fusion
-    if alignment is None:
+    if fusion is None or alignment is None or bias_filter is None:
         from pdrjax.pdr.pipeline import preset_params  # the pipeline imports this module
 
-        alignment = preset_params(recording).alignment
+        preset = preset_params(recording)
+        if fusion is None:
+            fusion = preset.fusion if isinstance(preset.fusion, Robust) else Robust()
+        alignment = preset.alignment if alignment is None else alignment
+        bias_filter = preset.bias_filter if bias_filter is None else bias_filter
     tests = fusion.tests
     fs = float(np.asarray(recording.fs))
     valid = np.asarray(recording.valid, bool)

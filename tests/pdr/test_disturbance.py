@@ -387,6 +387,39 @@ def test_robust_heading_attitude_keeps_tilt_and_takes_the_filter_heading(disturb
     assert np.percentile(tilt_error[walk], 95) < 3.0
 
 
+def test_robust_heading_defaults_are_the_recordings_preset(disturbed_walk, monkeypatch):
+    """Without options, `robust_heading` runs the recording's preset (as `run` does): its fusion when
+    that is a `Robust`, its alignment and its residual-bias filter; the paper preset's Eq. 33 falls back
+    to `Robust()`."""
+    import dataclasses
+
+    from pdrjax.magnetics import ResidualBiasFilter
+    from pdrjax.pdr import phone_params, pipeline
+
+    recording, _, _, _ = disturbed_walk
+    fit = fit_calibration(recording)
+    # A phone preset whose filter and detector differ from the defaults, so that taking them shows.
+    preset = phone_params()
+    preset = eqx.tree_at(
+        lambda p: (p.bias_filter, p.fusion),
+        preset,
+        (ResidualBiasFilter(noise_rate_hz=200.0), Robust(tests=DisturbanceTests(magnitude_tol_uT=4.0))),
+    )
+    monkeypatch.setitem(pipeline.PRESETS, "phone", lambda: preset)
+    phone = dataclasses.replace(recording, pdr_preset="phone")
+    by_default = robust_heading(phone, fit).heading_rad
+    explicit = dict(fusion=preset.fusion, alignment=preset.alignment, bias_filter=preset.bias_filter)
+    np.testing.assert_array_equal(by_default, robust_heading(phone, fit, **explicit).heading_rad)
+    plain_filter = robust_heading(phone, fit, **{**explicit, "bias_filter": ResidualBiasFilter()})
+    assert float(jnp.max(jnp.abs(by_default - plain_filter.heading_rad))) > 1e-6
+    # The paper preset (Eq. 33): Robust() and the paper's filter.
+    paper = robust_heading(recording, fit, alignment=preset.alignment).heading_rad
+    fallback = robust_heading(
+        recording, fit, alignment=preset.alignment, fusion=Robust(), bias_filter=ResidualBiasFilter()
+    )
+    np.testing.assert_array_equal(paper, fallback.heading_rad)
+
+
 def test_robust_heading_rejects_bad_options(disturbed_walk):
     recording, _, _, _ = disturbed_walk
     with pytest.raises(TypeError, match="gyro_bias must be a GyroBiasSource"):
