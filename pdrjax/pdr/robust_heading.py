@@ -86,6 +86,15 @@ class HeadingFilterParams(eqx.Module):
     errors folded into the heading) and an indoor magnetic heading good to ~5° with errors correlated
     over ~5 s of walking. Chosen on the two Tyrex development walks (heading RMSE, clean / perturbed,
     at an earlier state of this filter): 1 s 1.38° / 5.19°, 5 s 1.38° / 5.17°, 20 s 1.35° / 5.62°.
+
+    ``mag_std_window_s`` > 0 replaces the fixed ``mag_heading_std_rad`` by an innovation-based estimate
+    (covariance matching): the running mean square over that window of the trusted samples'
+    innovations, each clipped at the innovation gate, less the predicted heading variance, and never
+    below half the nominal σ_m; the gate and the update both use it. Off by default: measured with 10 s
+    (and 30 s) on the Tyrex development walks (``tyrex_heading``), pdrjax robust 1.39° / 3.94° (1.39 /
+    3.98) against 1.39 / 3.97 with the fixed σ_m, the filter without detection 3.20 / 3.65 (3.38 / 2.59)
+    against 3.09 / 2.71; on the eight IPIN development logs (``ipin_eval``, 10 s) the online scheme
+    closes at 3.24 % against 3.36 %, initial 3.90 against 3.91 %, uncalibrated 8.78 against 8.45 %.
     """
 
     gyro_noise_rad_sqrt_s: Float[Array, ""] = number(float(np.deg2rad(0.3)))
@@ -96,6 +105,7 @@ class HeadingFilterParams(eqx.Module):
     innovation_gate: Float[Array, ""] = number(9.0)  # χ²(1) at 0.9973, a 3σ innovation
     reacquire_s: Float[Array, ""] = number(2.0)
     max_correction_rad_s: Float[Array, ""] = number(float(np.deg2rad(3.0)))
+    mag_std_window_s: Float[Array, ""] = number(0.0)
 
     def __check_init__(self):
         for name in ("gyro_noise_rad_sqrt_s", "bias_walk_rad_s_sqrt_s", "initial_bias_std_rad_s"):
@@ -103,6 +113,7 @@ class HeadingFilterParams(eqx.Module):
         for name in ("mag_heading_std_rad", "mag_correlation_s", "innovation_gate", "max_correction_rad_s"):
             require(self, name, lambda v: v > 0, "positive")
         require(self, "reacquire_s", lambda v: v >= 0, "≥ 0 s")
+        require(self, "mag_std_window_s", lambda v: v >= 0, "≥ 0 s (0: a fixed mag_heading_std_rad)")
 
 
 class HeadingTrack(eqx.Module):
@@ -116,6 +127,8 @@ class HeadingTrack(eqx.Module):
         innovation_rejected: trusted by the detector but rejected by the innovation gate.
         correction_rad: the change of heading the update made at this sample (bounded by
             ``max_correction_rad_s / fs``).
+        mag_std_rad: the magnetic heading's σ the update used (``mag_heading_std_rad``, or its
+            innovation-based estimate with ``mag_std_window_s`` > 0).
     """
 
     heading_rad: Float[Array, " T"]
@@ -124,6 +137,7 @@ class HeadingTrack(eqx.Module):
     used: Bool[Array, " T"]
     innovation_rejected: Bool[Array, " T"]
     correction_rad: Float[Array, " T"]
+    mag_std_rad: Float[Array, " T"]
 
 
 def _rts_pass(state, predicted, mask, dt):
@@ -211,13 +225,15 @@ def heading_filter(
     p = jax.tree_util.tree_map(lambda v: jnp.asarray(v, dtype), params)
     q_heading = p.gyro_noise_rad_sqrt_s**2 * dt
     q_bias = p.bias_walk_rad_s_sqrt_s**2 * dt
-    r = p.mag_heading_std_rad**2 * p.mag_correlation_s / dt
+    sigma2_nominal = p.mag_heading_std_rad**2
+    adaptive = p.mag_std_window_s > 0
+    learn_rate = jnp.where(adaptive, dt / jnp.where(adaptive, p.mag_std_window_s, 1.0), 0.0)
     max_correction = p.max_correction_rad_s * dt
     reacquire = p.reacquire_s / dt
     turn = geometry.angle_diff(gyro_heading, jnp.concatenate([gyro_heading[:1], gyro_heading[:-1]]))
 
     def step(carry, inputs):
-        heading, bias, p00, p01, p11, run = carry
+        heading, bias, p00, p01, p11, run, spread = carry
         d_gyro, psi_m, ok, valid = inputs
         # predict with F = [[1, −dt], [0, 1]]
         prior = geometry.wrap_angle(heading + d_gyro - bias * dt)
@@ -231,10 +247,18 @@ def heading_filter(
         reacquiring = ok & valid & (run >= reacquire)
         q00 = jnp.where(reacquiring, jnp.maximum(q00, innovation * innovation), q00)
         q01 = jnp.where(reacquiring, 0.0, q01)
+        # Innovation-based σ_m (covariance matching): the trusted innovations' running mean square,
+        # less the heading's own variance, at least a quarter of the nominal variance.
+        sigma2 = jnp.where(adaptive, jnp.maximum(spread - q00, 0.25 * sigma2_nominal), sigma2_nominal)
+        r = sigma2 * p.mag_correlation_s / dt
         s = q00 + r
         # Gate on one sample's worth of error (σ_m², not the correlation-inflated r): a disagreement
         # that the heading's uncertainty and the magnetic heading's own error cannot explain.
-        nis = innovation * innovation / (q00 + p.mag_heading_std_rad**2)
+        nis = innovation * innovation / (q00 + sigma2)
+        # Each trusted innovation enters the mean square clipped at the gate, so that one outlier
+        # moves it by a bounded amount; a sustained disagreement still raises it, and σ_m with it.
+        clipped = jnp.minimum(innovation * innovation, p.innovation_gate * (q00 + sigma2))
+        spread = jnp.where(ok & valid, spread + learn_rate * (clipped - spread), spread)
         use = ok & valid & ((nis < p.innovation_gate) | reacquiring)
         k0, k1 = q00 / s, q01 / s
         wanted = jnp.abs(k0 * innovation)
@@ -256,8 +280,8 @@ def heading_filter(
         state = jax.tree_util.tree_map(lambda a, b: jnp.where(valid, a, b), new, held)
         # The smoother also needs the prediction it compares the next posterior with.
         predicted = (prior, bias, q00, q01, q11) if rts else ()
-        outputs = (state, predicted, use, rejected, k0 * innovation)
-        return (*state, run), outputs
+        outputs = (state, predicted, use, rejected, k0 * innovation, jnp.sqrt(sigma2))
+        return (*state, run, spread), outputs
 
     initial = (
         jnp.asarray(initial_heading, dtype),
@@ -266,8 +290,9 @@ def heading_filter(
         jnp.zeros((), dtype),
         p.initial_bias_std_rad_s**2,
         jnp.zeros((), dtype),  # samples in the current run of gate rejections
+        sigma2_nominal + jnp.asarray(initial_std_rad, dtype) ** 2,  # innovations' mean square, a priori
     )
-    _, (state, predicted, used, rejected, correction) = jax.lax.scan(
+    _, (state, predicted, used, rejected, correction, mag_std) = jax.lax.scan(
         step, initial, (turn, mag_heading, trusted, mask)
     )
     if rts:
@@ -280,6 +305,7 @@ def heading_filter(
         used=used,
         innovation_rejected=rejected,
         correction_rad=correction,
+        mag_std_rad=mag_std,
     )
 
 

@@ -196,6 +196,41 @@ def test_heading_filter_learns_the_gyro_bias_while_trusted_and_holds_it_while_di
     assert std[4999] > std[3999]  # the variance grows while only predicting
 
 
+def test_heading_filter_innovation_based_mag_std_follows_the_fields_error():
+    """``mag_std_window_s`` > 0: σ_m is estimated from the trusted innovations (their running mean square
+    less the heading's variance), so a field better or worse than the nominal 5° is weighted by its own
+    error; 0 keeps the nominal σ_m (the Tyrex task's table is unchanged by the option to 2e-12°)."""
+    num = 15000  # 300 s at 50 Hz
+    truth, gyro, _ = _filter_inputs(num=num)
+    trusted = jnp.ones(num, bool)
+    white = HeadingFilterParams(mag_correlation_s=1.0 / FS)  # the synthetic errors are white
+    for true_std_deg in (3.5, 12.0):
+        noise = np.deg2rad(true_std_deg) * jax.random.normal(jax.random.PRNGKey(1), (num,))
+        mag = geometry.wrap_angle(truth + noise)
+        fixed = heading_filter(gyro, mag, trusted, FS, initial_heading=truth[0], params=white)
+        adaptive = heading_filter(
+            gyro,
+            mag,
+            trusted,
+            FS,
+            initial_heading=truth[0],
+            params=eqx.tree_at(lambda p: p.mag_std_window_s, white, 20.0),
+        )
+        np.testing.assert_array_equal(np.asarray(fixed.mag_std_rad), np.deg2rad(5.0))
+        estimate = np.degrees(np.mean(np.asarray(adaptive.mag_std_rad)[num // 2 :]))
+        # (The gate clips the mean square at 3σ: a much worse field is estimated a little low.)
+        assert estimate == pytest.approx(true_std_deg, rel=0.05)
+        if true_std_deg > 5.0:  # over-trusted at the nominal σ_m: the estimate weights it right
+            late = slice(num // 2, None)
+            rms = [
+                float(np.sqrt(np.mean(np.asarray(geometry.angle_diff(t.heading_rad, truth))[late] ** 2)))
+                for t in (adaptive, fixed)
+            ]
+            assert rms[0] < 0.6 * rms[1]  # measured 0.54° against 1.26°
+    with pytest.raises(ValueError, match="mag_std_window_s must be ≥ 0"):
+        HeadingFilterParams(mag_std_window_s=-1.0)
+
+
 def test_heading_filter_recovers_without_a_jump_beyond_the_bound():
     truth, gyro, mag = _filter_inputs(num=6000, bias_deg_s=0.0)
     # The gyro heading jumps by 20° during the disturbed span (e.g. a turn the gyro mis-scaled).
