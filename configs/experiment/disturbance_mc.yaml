@@ -2,7 +2,8 @@
 # Magnetic disturbance detection and the disturbance-aware heading on simulated walks past the scenario's
 # four dipoles, their moments x sim.disturbance_scale:
 #   python experiments/run.py experiment=disturbance_mc [study.num_walks=50] [study.phone_gyro=true]
-#   [study.debounce_s=0.5 study.debounce_fraction=0.8]  (the detector's debounce, off by default)
+#   [pdr.fusion.tests.debounce_s=0.5 pdr.fusion.tests.debounce_fraction=0.8]  (the detector's debounce, off
+#   by default; every DisturbanceTests / HeadingFilterParams field is pdr.fusion.tests.* / pdr.fusion.filter.*)
 # The robust heading's alignment: still-phase gyro bias (phone_gyro: trusted as delivered), tilt gain 0.05.
 experiment:
   task: disturbance_mc
@@ -19,7 +20,5 @@ study:
   num_walks: 20
   truth_deg: 3.0
   phone_gyro: false
-  debounce_s: 0.0
-  debounce_fraction: 0.5
   precision: float64
   figures: false

@@ -286,6 +286,10 @@ class PdrjaxRobust:
             offline, every heading uses the field before and after it.
         bias_filter: the residual-bias UKF's settings (used with ``detection``); None: its defaults,
             per sample. The ``tyrex_heading`` task passes its ``pdr`` preset's.
+        fusion: a `Robust` whose detector (``tests``, used with ``detection``) and filter noise levels
+            (``filter``; without ``detection`` with the innovation gate open, as `no_detection` runs it)
+            are taken; its ``rts`` is not (the field above is). None: `Robust()`'s. The
+            ``tyrex_heading`` task passes its ``pdr`` preset's when that fuses robustly.
     """
 
     name: str = "pdrjax_robust"
@@ -293,13 +297,21 @@ class PdrjaxRobust:
     alignment: Alignment | None = None
     rts: bool = False
     bias_filter: ResidualBiasFilter | None = None
+    fusion: Robust | None = None
 
     def __call__(self, recording: Recording, reference: Any, context: WalkContext | None = None) -> Estimate:
         ellipsoid = _needs(context, "ellipsoid", f"PdrjaxRobust({self.name})")
         gyr = jnp.asarray(_gyro(recording, reference), recording.gyr.dtype)
-        options = {} if self.detection else no_detection()
-        base = options.pop("fusion", Robust())
-        fusion = Robust(tests=base.tests, filter=base.filter, rts=self.rts)
+        base = Robust() if self.fusion is None else self.fusion
+        options, tests, heading_filter = {}, base.tests, base.filter
+        if not self.detection:
+            options = no_detection()
+            open_gate = options.pop("fusion")
+            tests = open_gate.tests
+            heading_filter = eqx.tree_at(
+                lambda f: f.innovation_gate, heading_filter, open_gate.filter.innovation_gate
+            )
+        fusion = Robust(tests=tests, filter=heading_filter, rts=self.rts)
         out = robust_heading(
             eqx.tree_at(lambda r: r.gyr, recording, gyr),
             ellipsoid,

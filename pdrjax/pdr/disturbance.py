@@ -57,7 +57,7 @@ class DisturbanceTests(eqx.Module):
     ``debounce_s`` (default 0: every failure counts) and ``debounce_fraction``: see the module
     docstring. Measured with ``debounce_s=0.5, debounce_fraction=0.8``: on 20 simulated walks past
     dipoles (``python experiments/run.py experiment=disturbance_mc study.num_walks=20
-    study.debounce_s=0.5 study.debounce_fraction=0.8``) detection precision 0.28 → 0.67 and recall
+    pdr.fusion.tests.debounce_s=0.5 pdr.fusion.tests.debounce_fraction=0.8``) detection precision 0.28 → 0.67 and recall
     0.96 → 0.68 (9.8 % truly disturbed; detected 34 % → 11 %), the robust heading's RMSE 2.15° → 2.39°;
     on the two Tyrex development walks (``robust_heading(..., fusion=Robust(tests=DisturbanceTests(
     debounce_s=0.5, debounce_fraction=0.8)), alignment=<the phone preset's>)``, scored as the

@@ -10,7 +10,8 @@ instance, never a ``DictConfig``. The groups mirror the library:
 - ``magnetics``: `pdrjax.magnetics.ErrorRanges` fields (the simulated hard/soft-iron errors);
 - ``pdr``: the `pdrjax.pdr.PdrParams` tree: ``pdr.steps`` (`StepDetection`), ``pdr.length``
   (``model`` names a `STEP_LENGTH_MODELS` class, the other fields are its parameters), ``pdr.fusion``
-  (``rule`` names a `FUSIONS` strategy; α, β, λ are `Eq33`'s), ``pdr.bias_filter`` (`ResidualBiasFilter`)
+  (``rule`` names a `FUSIONS` strategy; α, β, λ are `Eq33`'s; ``tests``, ``filter`` and ``rts`` are
+  `Robust`'s: `DisturbanceTests` and `HeadingFilterParams` fields), ``pdr.bias_filter`` (`ResidualBiasFilter`)
   and ``pdr.alignment`` (``gyro_bias`` names a `GYRO_BIAS_SOURCES` entry);
 - ``data``: a recorded data set for the real-data tasks (``data.path`` required there);
 - ``study``: the task's own settings (walks, seed, grid, precision, figures);
@@ -38,7 +39,9 @@ from pdrjax.pdr import (
     STEP_LENGTH_MODELS,
     Alignment,
     Calibration,
+    DisturbanceTests,
     Eq33,
+    HeadingFilterParams,
     PdrParams,
     Power,
     Robust,
@@ -159,11 +162,26 @@ class LengthConfig:
     exponent: float = _default(Power, "exponent")
 
 
+def _fields_of(cls) -> dict:
+    return {name: _default(cls, name) for name in cls.__dataclass_fields__}
+
+
+DisturbanceTestsConfig = dataclasses.make_dataclass(
+    "DisturbanceTestsConfig", [(name, float, value) for name, value in _fields_of(DisturbanceTests).items()]
+)
+DisturbanceTestsConfig.__doc__ = "`pdrjax.pdr.DisturbanceTests` fields (the robust fusion's detector)."
+HeadingFilterConfig = dataclasses.make_dataclass(
+    "HeadingFilterConfig", [(name, float, value) for name, value in _fields_of(HeadingFilterParams).items()]
+)
+HeadingFilterConfig.__doc__ = "`pdrjax.pdr.HeadingFilterParams` fields (the robust fusion's filter)."
+
+
 @dataclass
 class FusionConfig:
     """``rule``: a `FUSIONS` name (``eq33``, the paper's, or ``robust``); α, β, λ, the gate width and the
-    gate's reading (``magnitude`` or ``as_written``) are `Eq33`'s (the robust fusion uses its own
-    defaults, `pdrjax.pdr.Robust`); ``rts`` is `Robust`'s (the forward-backward heading smoother)."""
+    gate's reading (``magnitude`` or ``as_written``) are `Eq33`'s; ``tests`` (the detector's thresholds,
+    `DisturbanceTests`), ``filter`` (the heading filter's noise levels, `HeadingFilterParams`) and
+    ``rts`` (the forward-backward heading smoother) are `Robust`'s."""
 
     rule: str = Eq33.name
     alpha: float = _default(Eq33, "alpha")
@@ -171,6 +189,8 @@ class FusionConfig:
     lam: float = _default(Eq33, "lam")
     angle_width_rad: float = _default(Eq33, "angle_width_rad")
     gate: str = _default(Eq33, "gate")
+    tests: DisturbanceTestsConfig = field(default_factory=DisturbanceTestsConfig)
+    filter: HeadingFilterConfig = field(default_factory=HeadingFilterConfig)
     rts: bool = False
 
 
@@ -273,9 +293,9 @@ class StudyConfig:
     magnetometer error), ``fit_names`` and ``fit_max_steps`` (fit: `PdrParams` paths and
     Levenberg–Marquardt iterations; ipin_eval: ``fit_json``, a fit's values to start from), ``sync`` and ``warmup_s`` (tyrex_heading: the capture time
     alignment scored, ``file`` or ``gyro``, and the seconds not scored after the first sample),
-    ``truth_deg``, ``phone_gyro``, ``debounce_s`` and ``debounce_fraction`` (disturbance_mc: the field turn
-    that counts as disturbed, a phone's gyro trusted as delivered instead of the still-phase bias removal,
-    and the detector's `pdrjax.pdr.DisturbanceTests` debounce)."""
+    ``truth_deg`` and ``phone_gyro`` (disturbance_mc: the field turn that counts as disturbed, and a
+    phone's gyro trusted as delivered instead of the still-phase bias removal; the detector's settings,
+    its debounce included, are ``pdr.fusion.tests``)."""
 
     num_walks: int = 50
     seed: int = 0
@@ -296,8 +316,6 @@ class StudyConfig:
     warmup_s: float = 5.0
     truth_deg: float = 3.0
     phone_gyro: bool = False
-    debounce_s: float = 0.0
-    debounce_fraction: float = 0.5
 
 
 @dataclass
@@ -368,6 +386,18 @@ def validate(config: Config) -> None:
         f"pdr.fusion.rts smooths the robust heading filter: set pdr.fusion.rule={Robust.name} "
         f"(got rule={pdr.fusion.rule})",
     )
+    for group, defaults in (("tests", DisturbanceTestsConfig()), ("filter", HeadingFilterConfig())):
+        changed = sorted(
+            name
+            for name, value in dataclasses.asdict(getattr(pdr.fusion, group)).items()
+            if value != getattr(defaults, name)
+        )
+        _check(
+            not changed or pdr.fusion.rule == Robust.name,
+            f"pdr.fusion.{group}.{', '.join(changed)} set the robust fusion's "
+            f"{'detector' if group == 'tests' else 'heading filter'}: set pdr.fusion.rule={Robust.name} "
+            f"(got rule={pdr.fusion.rule})",
+        )
     _one_of(pdr.alignment.gyro_bias, GYRO_BIAS_SOURCES, "pdr.alignment.gyro_bias")
     _one_of(pdr.calibration.prior, CALIBRATION_PRIORS, "pdr.calibration.prior")
 
@@ -383,6 +413,9 @@ def build_params(pdr: PdrConfig, *, default_declination_rad: float = 0.0) -> Pdr
     fusion_fields = {
         k: v for k, v in dataclasses.asdict(pdr.fusion).items() if k in fusion_cls.__dataclass_fields__
     }
+    if fusion_cls is Robust:
+        fusion_fields["tests"] = DisturbanceTests(**fusion_fields["tests"])
+        fusion_fields["filter"] = HeadingFilterParams(**fusion_fields["filter"])
     alignment = dataclasses.asdict(pdr.alignment)
     declination = alignment.pop("declination_rad")
     source = GYRO_BIAS_SOURCES[alignment.pop("gyro_bias")]

@@ -5,8 +5,8 @@ Each walk is the configured scenario (``sim``, ``magnetics``; by default the pap
 one 350 m lap past four dipoles) with the dipole moments multiplied by ``sim.disturbance_scale``
 (the experiment's 10: tens of µT at closest approach, as steel indoors). ``study.phone_gyro`` gives the
 IMU a phone's gyro (0.15°/s of residual turn-on bias) trusted as delivered (`FactoryCalibrated` instead
-of the still-phase bias removal), the case where the magnetometer is needed; ``study.debounce_s`` and
-``study.debounce_fraction`` set the detector's debounce (`pdrjax.pdr.DisturbanceTests`; 0 s: off).
+of the still-phase bias removal), the case where the magnetometer is needed; ``pdr.fusion.tests`` sets the detector
+(`pdrjax.pdr.DisturbanceTests`, e.g. its debounce ``pdr.fusion.tests.debounce_s``; 0 s: off).
 Walk k is simulated with ``PRNGKey(study.seed + k)``.
 
 Ground truth of "disturbed": the dipoles turn the horizontal field by more than ``study.truth_deg``
@@ -22,7 +22,6 @@ The rows are also written to ``walks.partial.csv`` after every walk: an interrup
 
 from __future__ import annotations
 
-import dataclasses
 import sys
 import time
 from pathlib import Path
@@ -93,12 +92,7 @@ def disturbance_setup(config: Config) -> tuple[Scenario, PdrParams]:
         params = eqx.tree_at(lambda p: p.alignment.gyro_bias, params, FactoryCalibrated())
     if not isinstance(params.fusion, Robust):
         params = eqx.tree_at(lambda p: p.fusion, params, Robust())
-    tests = dataclasses.replace(  # through __init__, so that a bad value gets DisturbanceTests' error
-        params.fusion.tests,
-        debounce_s=config.study.debounce_s,
-        debounce_fraction=config.study.debounce_fraction,
-    )
-    return scenario, eqx.tree_at(lambda p: p.fusion.tests, params, tests)
+    return scenario, params
 
 
 def metric_columns(table: pd.DataFrame) -> list[str]:

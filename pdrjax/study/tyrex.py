@@ -39,7 +39,7 @@ import pandas as pd
 from pdrjax.evaluate import PDRJAX_ESTIMATORS, REFERENCE_ESTIMATORS, evaluate_walk, pooled_table
 from pdrjax.evaluate.tyrex import find_calibrations, find_walks
 from pdrjax.magnetics import ResidualBiasFilter
-from pdrjax.pdr import Alignment
+from pdrjax.pdr import Alignment, Robust
 from pdrjax.study.config import Config, build_params, flatten_settings
 from pdrjax.study.provenance import provenance
 from pdrjax.study.summary import frame_markdown
@@ -75,10 +75,12 @@ def evaluate_tyrex(
     warmup_s: float = 5.0,
     alignment: Alignment | None = None,
     bias_filter: ResidualBiasFilter | None = None,
+    fusion: Robust | None = None,
     progress: bool = True,
 ) -> tuple[pd.DataFrame, pd.DataFrame, pd.DataFrame]:
     """Every texting walk of ``directory`` scored: ``(per-walk rows, pooled rows, side checks)``; pdrjax's
-    estimators with ``alignment`` and ``bias_filter`` (`PdrjaxRobust`'s defaults when None)."""
+    estimators with ``alignment``, ``bias_filter`` and ``fusion``'s detector and filter (`PdrjaxRobust`'s
+    defaults when None)."""
     try:
         walks = find_walks(directory)
     except FileNotFoundError as error:
@@ -91,7 +93,7 @@ def evaluate_tyrex(
     estimators = [
         *REFERENCE_ESTIMATORS,
         *(
-            dataclasses.replace(estimator, alignment=alignment, bias_filter=bias_filter)
+            dataclasses.replace(estimator, alignment=alignment, bias_filter=bias_filter, fusion=fusion)
             for estimator in PDRJAX_ESTIMATORS
         ),
     ]
@@ -129,6 +131,7 @@ def tyrex_heading_task(config: Config, out_dir: Path, *, progress: bool = True) 
             warmup_s=study.warmup_s,
             alignment=params.alignment,
             bias_filter=params.bias_filter,
+            fusion=params.fusion if isinstance(params.fusion, Robust) else None,
             progress=progress,
         )
         write_table(checks, out_dir / "checks.csv")

@@ -261,3 +261,26 @@ def test_pdrjax_estimators_score_beside_the_references_on_the_excerpt(tyrex):
     assert rows["pdrjax_rts_no_detection"]["mag_detected_frac"] == 0.0
     assert rows["pdrjax_robust"]["mag_detected_frac"] > 0.0
     assert "mag_tested" not in rows["gyro"]
+
+
+def test_pdrjax_estimators_take_a_given_fusions_detector_and_filter(tyrex):
+    """`PdrjaxRobust(fusion=...)`: the detection rows use its detector, the no-detection rows its filter
+    with the gate open; None is `Robust()`."""
+    from pdrjax.evaluate import PdrjaxRobust
+    from pdrjax.pdr import DisturbanceTests, HeadingFilterParams, Robust
+
+    lenient = DisturbanceTests(magnitude_tol_uT=1e9, dip_tol_rad=1e9, heading_rate_tol_rad=1e9)
+    estimators = [
+        PdrjaxRobust("default"),
+        PdrjaxRobust("lenient", fusion=Robust(tests=lenient)),
+        PdrjaxRobust("open", detection=False),
+        PdrjaxRobust("open_explicit", detection=False, fusion=Robust()),
+        PdrjaxRobust(
+            "open_wide", detection=False, fusion=Robust(filter=HeadingFilterParams(mag_heading_std_rad=0.3))
+        ),
+    ]
+    rows = {row["method"]: row for row in ty.evaluate_walk(tyrex.walk, tyrex.calibs, estimators).rows}
+    assert rows["lenient"]["mag_detected_frac"] < rows["default"]["mag_detected_frac"]
+    assert rows["open_explicit"]["rmse_deg"] == rows["open"]["rmse_deg"]
+    assert rows["open_wide"]["rmse_deg"] != rows["open"]["rmse_deg"]
+    assert rows["open_wide"]["mag_detected_frac"] == 0.0  # the gate stays open with the given filter

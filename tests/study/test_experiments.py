@@ -4,6 +4,7 @@ import os
 import subprocess
 import sys
 
+import equinox as eqx
 import pandas as pd
 import pytest
 from _paths import ROOT
@@ -72,6 +73,32 @@ def test_strategies_are_chosen_by_name():
     assert real_time.walking_direction.mode == "trailing"
     with pytest.raises(ValueError, match=r"pdr\.fusion\.rts .*pdr\.fusion\.rule=robust"):
         compose(["pdr.fusion.rts=true"])  # the paper preset's Eq. 33 has no filter to smooth
+
+
+def test_the_robust_fusions_detector_and_filter_are_configured_by_their_fields():
+    from pdrjax.params import set_paths
+    from pdrjax.pdr import DisturbanceTests, HeadingFilterParams, Robust
+
+    _, phone = build(compose(["pdr=phone"]))
+    assert eqx.tree_equal(phone.fusion, Robust())  # the config's defaults are the library's
+    overrides = ["pdr.fusion.tests.magnitude_tol_uT=8", "pdr.fusion.filter.mag_std_window_s=10"]
+    _, tuned = build(compose(["pdr=phone", *overrides]))
+    assert isinstance(tuned.fusion.tests, DisturbanceTests)
+    assert isinstance(tuned.fusion.filter, HeadingFilterParams)
+    assert float(tuned.fusion.tests.magnitude_tol_uT) == 8.0 and float(tuned.fusion.tests.hold_s) == 1.0
+    assert float(tuned.fusion.filter.mag_std_window_s) == 10.0
+    # The same dotted names in grids, fits and set_paths.
+    swept = set_paths(phone, {"fusion.tests.magnitude_tol_uT": 3.0, "fusion.filter.mag_correlation_s": 2.0})
+    assert (
+        float(swept.fusion.tests.magnitude_tol_uT) == 3.0
+        and float(swept.fusion.filter.mag_correlation_s) == 2.0
+    )
+    with pytest.raises(ValueError, match=r"pdr\.fusion\.tests\.magnitude_tol_uT .*pdr\.fusion\.rule=robust"):
+        compose(["pdr.fusion.tests.magnitude_tol_uT=8"])  # Eq. 33 has no detector
+    with pytest.raises(ValueError, match=r"pdr\.fusion\.filter\.gyro_noise_rad_sqrt_s .*rule=robust"):
+        compose(["pdr.fusion.filter.gyro_noise_rad_sqrt_s=0.01"])
+    with pytest.raises(ValueError, match="HeadingFilterParams: mag_std_window_s must be ≥ 0"):
+        build(compose(["pdr=phone", "pdr.fusion.filter.mag_std_window_s=-1"]))
 
 
 def test_the_error_budget_removes_one_source_per_point_and_all_of_them_last():

@@ -91,7 +91,8 @@ def test_tyrex_heading_aligns_pdrjax_estimators_with_its_pdr_preset(tmp_path, mo
     monkeypatch.setattr(task, "evaluate_walk", capture)
     overrides = ["experiment=tyrex_heading", f"data.path={TYREX}", f"data.calibration_path={TYREX_CALIB}"]
     with pytest.raises(Stop):
-        run_task(compose([*overrides, "pdr.alignment.tilt_gain=0.07"]), tmp_path, progress=False)
+        tuned = ["pdr.alignment.tilt_gain=0.07", "pdr.fusion.tests.magnitude_tol_uT=7"]
+        run_task(compose([*overrides, *tuned]), tmp_path, progress=False)
     own = {e.name: e for e in seen["estimators"] if isinstance(e, PdrjaxRobust)}
     assert set(own) == {"pdrjax_robust", "pdrjax_no_detection", "pdrjax_rts", "pdrjax_rts_no_detection"}
     assert own["pdrjax_rts"].rts and own["pdrjax_rts_no_detection"].rts and not own["pdrjax_robust"].rts
@@ -99,6 +100,7 @@ def test_tyrex_heading_aligns_pdrjax_estimators_with_its_pdr_preset(tmp_path, mo
         assert isinstance(estimator.alignment.gyro_bias, StillPhaseVectors)
         assert float(estimator.alignment.tilt_gain) == pytest.approx(0.07)
         assert estimator.bias_filter.noise_rate_hz == 50.0  # the preset's residual-bias filter too
+        assert float(estimator.fusion.tests.magnitude_tol_uT) == 7.0  # and its robust fusion's settings
 
 
 def test_disturbance_mc_one_short_walk(tmp_path):
@@ -118,12 +120,13 @@ def test_disturbance_mc_sets_the_detector_debounce_and_checks_it():
     base = ["experiment=disturbance_mc", "sim=tiny"]
     _, params = disturbance_setup(compose(base))
     assert float(params.fusion.tests.debounce_s) == 0.0  # off by default: the plain detector
-    _, params = disturbance_setup(compose([*base, "study.debounce_s=0.5", "study.debounce_fraction=0.8"]))
+    debounced = ["pdr.fusion.tests.debounce_s=0.5", "pdr.fusion.tests.debounce_fraction=0.8"]
+    _, params = disturbance_setup(compose([*base, *debounced]))
     tests = params.fusion.tests
     assert float(tests.debounce_s) == 0.5 and float(tests.debounce_fraction) == pytest.approx(0.8)
     assert float(tests.hold_s) == 1.0  # the other thresholds stay
     with pytest.raises(ValueError, match="debounce_fraction"):
-        disturbance_setup(compose([*base, "study.debounce_fraction=0"]))
+        disturbance_setup(compose([*base, "pdr.fusion.tests.debounce_fraction=0"]))
 
 
 @pytest.mark.parametrize(
