@@ -44,8 +44,8 @@ def collect(directory: str | Path) -> pd.DataFrame:
     frames = []
     for path in sorted(directory.rglob("results.csv")):
         frame = pd.read_csv(path)
-        frame.insert(0, "job", str(path.parent.relative_to(directory)))
-        frames.append(frame)
+        job = pd.Series(str(path.parent.relative_to(directory)), index=frame.index, name="job")
+        frames.append(pd.concat([job, frame], axis=1))  # not insert: a wide table warns of fragmentation
     if not frames:
         raise FileNotFoundError(f"collect: no finished results.csv under {directory}")
     return pd.concat(frames, ignore_index=True)

@@ -273,8 +273,9 @@ def real_data_output(
     table = finished(out_dir, _describe_config(config))
     skipped = table is not None
     if not skipped:
+        # One concat, not a column at a time (pandas warns of a fragmented frame otherwise).
         table = compute()
-        for name, value in {**flatten_settings(config), **provenance()}.items():
-            table[name] = value
+        recorded = {**flatten_settings(config), **provenance()}
+        table = pd.concat([table, pd.DataFrame(recorded, index=table.index)], axis=1)
     summary, markdown = summarise(table)
     return _output(config, out_dir, table, summary, markdown, skipped)
