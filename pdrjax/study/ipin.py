@@ -194,7 +194,7 @@ def ipin_eval_task(config: Config, out_dir: Path, *, progress: bool = True) -> T
         per_log = frame_markdown(table[columns])
         return _mean_by_method(table), summary_table(table) + "\nper log:\n\n" + per_log
 
-    return real_data_output(config, out_dir, compute, summarise)
+    return real_data_output(config, out_dir, compute, summarise, params=params)
 
 
 def route_of(path: Path) -> str:

@@ -28,6 +28,8 @@ import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 
+from pdrjax.params import flatten
+from pdrjax.pdr import PdrParams
 from pdrjax.study import figures
 from pdrjax.study.config import Config, build, flatten_settings
 from pdrjax.study.files import atomic_write, check_path, damaged_files, log_damage, write_checked
@@ -267,15 +269,20 @@ def real_data_output(
     out_dir: Path,
     compute: Callable[[], pd.DataFrame],
     summarise: Callable[[pd.DataFrame], tuple[pd.DataFrame, str]],
+    params: PdrParams | None = None,
 ) -> TaskOutput:
     """The common frame of a real-data task: load the finished table if the same configuration ran in
-    ``out_dir``, else ``compute`` it; then summarise (``(summary, markdown)``) and write the files."""
+    ``out_dir``, else ``compute`` it; then summarise (``(summary, markdown)``) and write the files. The
+    table records the task's settings, the provenance and, given ``params`` (what the task ran), every
+    ``pdr.*`` parameter by the name a sweep gives it (`pdrjax.params.flatten`), as the Monte Carlo's do."""
     table = finished(out_dir, _describe_config(config))
     skipped = table is not None
     if not skipped:
         # One concat, not a column at a time (pandas warns of a fragmented frame otherwise).
         table = compute()
         recorded = {**flatten_settings(config), **provenance()}
+        if params is not None:
+            recorded.update(flatten(params, "pdr"))
         table = pd.concat([table, pd.DataFrame(recorded, index=table.index)], axis=1)
     summary, markdown = summarise(table)
     return _output(config, out_dir, table, summary, markdown, skipped)

@@ -39,6 +39,7 @@ import pandas as pd
 from pdrjax.evaluate import PDRJAX_ESTIMATORS, REFERENCE_ESTIMATORS, evaluate_walk, pooled_table
 from pdrjax.evaluate.tyrex import find_calibrations, find_walks
 from pdrjax.magnetics import ResidualBiasFilter
+from pdrjax.params import flatten
 from pdrjax.pdr import Alignment, Robust
 from pdrjax.study.config import Config, build_params, flatten_settings
 from pdrjax.study.provenance import provenance
@@ -122,8 +123,9 @@ def tyrex_heading_task(config: Config, out_dir: Path, *, progress: bool = True) 
         )
     study = config.study
 
+    params = build_params(config.pdr)
+
     def compute() -> pd.DataFrame:
-        params = build_params(config.pdr)
         rows, pooled, checks = evaluate_tyrex(
             directory,
             extra,
@@ -138,7 +140,7 @@ def tyrex_heading_task(config: Config, out_dir: Path, *, progress: bool = True) 
         return pd.concat([rows, pooled], ignore_index=True)
 
     def summarise(table: pd.DataFrame):
-        recorded = {*flatten_settings(config), *provenance()}
+        recorded = {*flatten_settings(config), *provenance(), *flatten(params, "pdr")}
         scores = table[[c for c in table.columns if c not in recorded]]
         is_pooled = scores.walk.astype(str).str.startswith("pooled ")
         pooled = scores[is_pooled].dropna(axis=1, how="all").reset_index(drop=True)
@@ -155,4 +157,4 @@ def tyrex_heading_task(config: Config, out_dir: Path, *, progress: bool = True) 
         )
         return pooled, markdown
 
-    return real_data_output(config, out_dir, compute, summarise)
+    return real_data_output(config, out_dir, compute, summarise, params=params)

@@ -122,6 +122,9 @@ def test_ipin_eval_on_the_vendored_logs_and_a_rerun_loads_it(tmp_path):
     # Loops of 102 and 112 m: every heading source keeps the aligned track within 10 m RMS of the landmarks.
     assert (frame.aligned_rmse_m < 10.0).all()
     assert "| phone_ahrs |" in out.markdown and (tmp_path / "table.md").exists()
+    # The parameters it ran with are recorded as a sweep names them (the phone preset's).
+    assert (frame["pdr.fusion"] == "robust").all() and np.allclose(frame["pdr.length.tau"], 0.45)
+    assert "pdr.fusion.tests.magnitude_tol_uT" in frame and "pdr.alignment.bias_gain" in frame
     assert ipin_eval_task(config, tmp_path, progress=False).skipped
 
 

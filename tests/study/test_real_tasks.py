@@ -74,6 +74,9 @@ def test_tyrex_heading_on_the_excerpt(tmp_path):
     checks = pd.read_csv(tmp_path / "checks.csv")
     assert list(checks.walk) == ["Thibaud_Nexus5_NoDist_Texting"] and checks.scored_frames[0] > 500
     assert "pooled:" in output.markdown and "per walk:" in output.markdown
+    # The parameters are recorded in the table, not shown among the scores.
+    assert (table["pdr.fusion"] == "robust").all() and "pdr.fusion.tests.dip_tol_rad" in table
+    assert "pdr.fusion.tests" not in output.markdown
 
 
 def test_tyrex_heading_aligns_pdrjax_estimators_with_its_pdr_preset(tmp_path, monkeypatch):
