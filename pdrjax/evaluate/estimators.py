@@ -290,6 +290,9 @@ class PdrjaxRobust:
             (``filter``; without ``detection`` with the innovation gate open, as `no_detection` runs it)
             are taken; its ``rts`` is not (the field above is). None: `Robust()`'s. The
             ``tyrex_heading`` task passes its ``pdr`` preset's when that fuses robustly.
+        lag_s: with ``rts``, the fixed-lag smoother over the ``lag_s`` seconds after each sample
+            (`pdrjax.pdr.heading_filter`'s ``lag_s``: each heading final that long after its sample);
+            None: the whole walk.
     """
 
     name: str = "pdrjax_robust"
@@ -298,6 +301,7 @@ class PdrjaxRobust:
     rts: bool = False
     bias_filter: ResidualBiasFilter | None = None
     fusion: Robust | None = None
+    lag_s: float | None = None
 
     def __call__(self, recording: Recording, reference: Any, context: WalkContext | None = None) -> Estimate:
         ellipsoid = _needs(context, "ellipsoid", f"PdrjaxRobust({self.name})")
@@ -321,6 +325,7 @@ class PdrjaxRobust:
             else self.alignment,
             fusion=fusion,
             bias_filter=ResidualBiasFilter() if self.bias_filter is None else self.bias_filter,
+            lag_s=self.lag_s,
             **options,
         )
         return Estimate.from_quat(

@@ -48,6 +48,7 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Bool, Float
 
 from pdrjax import geometry
+from pdrjax._platform import is_traced
 from pdrjax.magnetics import BiasTrack, EllipsoidFit, ResidualBiasFilter
 from pdrjax.params import number, require
 from pdrjax.pdr.disturbance import (
@@ -140,48 +141,86 @@ class HeadingTrack(eqx.Module):
     mag_std_rad: Float[Array, " T"]
 
 
+def _rts_step(smoothed, filtered, predicted_next, passed, dt):
+    """One Rauch–Tung–Striebel step back: the smoothed state (heading, bias, P00, P01, P11) at a sample
+    from its filtered state, the next sample's prediction and the next sample's smoothed state
+    (F = [[1, −dt], [0, 1]]; elementwise, so that it serves one sample or a batch). Where the next sample
+    did not move the state (``passed`` False: outside the mask), the smoothed state passes through."""
+    s_heading, s_bias, s00, s01, s11 = smoothed
+    heading, bias, f00, f01, f11 = filtered
+    prior_heading, prior_bias, q00, q01, q11 = predicted_next
+    # C = P_f Fᵀ P_p⁻¹ with P_p the next sample's prediction (2×2 inverse in closed form).
+    a00, a01 = f00 - dt * f01, f01
+    a10, a11 = f01 - dt * f11, f11
+    det = q00 * q11 - q01**2
+    # A bias without uncertainty (initial σ and random walk both 0) makes P_p singular: then its
+    # pseudo-inverse, which leaves the bias alone.
+    singular = ~(det > 0)
+    safe_det = jnp.where(singular, 1.0, det)
+    i00 = jnp.where(singular, 1.0 / q00, q11 / safe_det)
+    i01 = jnp.where(singular, 0.0, -q01 / safe_det)
+    i11 = jnp.where(singular, 0.0, q00 / safe_det)
+    c00, c01 = a00 * i00 + a01 * i01, a00 * i01 + a01 * i11
+    c10, c11 = a10 * i00 + a11 * i01, a10 * i01 + a11 * i11
+    d_heading = geometry.angle_diff(s_heading, prior_heading)
+    d_bias = s_bias - prior_bias
+    # P_s = P_f + C (P_s' − P_p) Cᵀ
+    e00, e01, e11 = s00 - q00, s01 - q01, s11 - q11
+    m00, m01 = c00 * e00 + c01 * e01, c00 * e01 + c01 * e11
+    m10, m11 = c10 * e00 + c11 * e01, c10 * e01 + c11 * e11
+    new = (
+        geometry.wrap_angle(heading + c00 * d_heading + c01 * d_bias),
+        bias + c10 * d_heading + c11 * d_bias,
+        f00 + m00 * c00 + m01 * c01,
+        f01 + m00 * c10 + m01 * c11,
+        f11 + m10 * c10 + m11 * c11,
+    )
+    return tuple(jnp.where(passed, a, b) for a, b in zip(new, smoothed, strict=True))
+
+
 def _rts_pass(state, predicted, mask, dt):
     """Rauch–Tung–Striebel pass over the forward filter's posteriors ``state`` and its predictions
-    ``predicted`` (heading, bias, P00, P01, P11 per sample; F = [[1, −dt], [0, 1]]). A sample outside
-    ``mask`` held the state, so the smoothed state passes through it unchanged."""
-    heading, bias, f00, f01, f11 = state
-    prior_heading, prior_bias, q00, q01, q11 = predicted
+    ``predicted`` (heading, bias, P00, P01, P11 per sample)."""
 
     def back(carry, k):
-        s_heading, s_bias, s00, s01, s11 = carry
-        # C = P_f Fᵀ P_p⁻¹ with P_p the next sample's prediction (2×2 inverse in closed form).
-        a00, a01 = f00[k] - dt * f01[k], f01[k]
-        a10, a11 = f01[k] - dt * f11[k], f11[k]
-        det = q00[k + 1] * q11[k + 1] - q01[k + 1] ** 2
-        # A bias without uncertainty (initial σ and random walk both 0) makes P_p singular: then its
-        # pseudo-inverse, which leaves the bias alone.
-        singular = ~(det > 0)
-        safe_det = jnp.where(singular, 1.0, det)
-        i00 = jnp.where(singular, 1.0 / q00[k + 1], q11[k + 1] / safe_det)
-        i01 = jnp.where(singular, 0.0, -q01[k + 1] / safe_det)
-        i11 = jnp.where(singular, 0.0, q00[k + 1] / safe_det)
-        c00, c01 = a00 * i00 + a01 * i01, a00 * i01 + a01 * i11
-        c10, c11 = a10 * i00 + a11 * i01, a10 * i01 + a11 * i11
-        d_heading = geometry.angle_diff(s_heading, prior_heading[k + 1])
-        d_bias = s_bias - prior_bias[k + 1]
-        # P_s = P_f + C (P_s' − P_p) Cᵀ
-        e00, e01, e11 = s00 - q00[k + 1], s01 - q01[k + 1], s11 - q11[k + 1]
-        m00, m01 = c00 * e00 + c01 * e01, c00 * e01 + c01 * e11
-        m10, m11 = c10 * e00 + c11 * e01, c10 * e01 + c11 * e11
-        new = (
-            geometry.wrap_angle(heading[k] + c00 * d_heading + c01 * d_bias),
-            bias[k] + c10 * d_heading + c11 * d_bias,
-            f00[k] + m00 * c00 + m01 * c01,
-            f01[k] + m00 * c10 + m01 * c11,
-            f11[k] + m10 * c10 + m11 * c11,
+        new = _rts_step(
+            carry, tuple(x[k] for x in state), tuple(x[k + 1] for x in predicted), mask[k + 1], dt
         )
-        passed = mask[k + 1]  # the next sample moved the state; otherwise it was held
-        new = tuple(jnp.where(passed, a, b) for a, b in zip(new, carry, strict=True))
         return new, new
 
     last = tuple(x[-1] for x in state)
-    _, earlier = jax.lax.scan(back, last, jnp.arange(heading.shape[0] - 2, -1, -1))
+    _, earlier = jax.lax.scan(back, last, jnp.arange(state[0].shape[0] - 2, -1, -1))
     return tuple(jnp.concatenate([x[::-1], end[None]]) for x, end in zip(earlier, last, strict=True))
+
+
+def _fixed_lag_pass(state, predicted, mask, dt, lag: int):
+    """Fixed-lag smoothing: each sample's state smoothed by the Rauch–Tung–Striebel steps from ``lag``
+    samples later (or the last sample) back to it, i.e. from the data up to then only. All samples at
+    once: ``lag`` steps, each on the whole (T,) batch, O(T · lag) work."""
+    size = state[0].shape[0]
+    index = jnp.arange(size)
+    start = jnp.minimum(index + lag, size - 1)
+
+    def back(carry, m):
+        k = start - m  # the sample each lane is smoothing now
+        active = k >= index  # lanes that reached their own sample (or started there) stop
+        at = jnp.clip(k, 0, size - 2)
+        new = _rts_step(
+            carry, tuple(x[at] for x in state), tuple(x[at + 1] for x in predicted), mask[at + 1], dt
+        )
+        return tuple(jnp.where(active, a, b) for a, b in zip(new, carry, strict=True)), None
+
+    smoothed, _ = jax.lax.scan(back, tuple(x[start] for x in state), jnp.arange(1, lag + 1))
+    return smoothed
+
+
+def _lag_samples(lag_s: float, fs) -> int:
+    """The fixed lag in samples (at least one); ``fs`` must be concrete, as the lag sets the scan's length."""
+    if not float(lag_s) > 0:
+        raise ValueError(f"heading_filter: lag_s must be a positive number of seconds, got {lag_s}")
+    if is_traced(fs):
+        raise ValueError("heading_filter: with lag_s, fs must be a concrete rate (the lag is a loop length)")
+    return max(1, round(float(lag_s) * float(fs)))
 
 
 @eqx.filter_jit
@@ -196,6 +235,7 @@ def heading_filter(
     params: HeadingFilterParams | None = None,
     mask: Bool[Array, " T"] | None = None,
     rts: bool = False,
+    lag_s: float | None = None,
 ) -> HeadingTrack:
     """Run the heading filter of the module docstring over one walk.
 
@@ -213,11 +253,19 @@ def heading_filter(
         params: noise levels and bounds.
         mask: ``(T,)`` samples to process (default all); outside it the state is held.
         rts: Rauch–Tung–Striebel smoothing (offline) instead of the causal filter (static).
+        lag_s: with ``rts``, smooth each sample over only the ``lag_s`` seconds after it (a fixed-lag
+            smoother: a heading is final that long after its sample, for a near-real-time track);
+            None, the default, over the whole walk (static).
 
     Returns:
         A `HeadingTrack`; smoothed, its heading, bias and σ are the smoother's, ``used``,
         ``innovation_rejected`` and ``correction_rad`` the forward pass's.
     """
+    if lag_s is not None and not rts:
+        raise ValueError(
+            f"heading_filter: lag_s={lag_s} is the RTS smoother's window; give rts=True with it "
+            "(robust_heading: fusion=Robust(rts=True))"
+        )
     dtype = gyro_heading.dtype
     params = HeadingFilterParams() if params is None else params
     mask = jnp.ones(gyro_heading.shape, bool) if mask is None else mask
@@ -295,8 +343,10 @@ def heading_filter(
     _, (state, predicted, used, rejected, correction, mag_std) = jax.lax.scan(
         step, initial, (turn, mag_heading, trusted, mask)
     )
-    if rts:
+    if rts and lag_s is None:
         state = _rts_pass(state, predicted, mask, dt)
+    elif rts:
+        state = _fixed_lag_pass(state, predicted, mask, dt, _lag_samples(lag_s, fs))
     heading, bias, p00 = state[0], state[1], state[2]
     return HeadingTrack(
         heading_rad=heading,
@@ -375,11 +425,12 @@ def fuse_disturbance_aware(
     tests: DisturbanceTests | None = None,
     params: HeadingFilterParams | None = None,
     rts: bool = False,
+    lag_s: float | None = None,
 ) -> tuple[Disturbance, HeadingTrack, Float[Array, " T"], Float[Array, " T"]]:
     """Detection and heading filter on a corrected field and a gyro attitude (jit/vmap-able).
 
     ``reference_dip_rad`` None: the median inclination over the samples of ``mask`` whose strength passes
-    the magnitude test; ``rts``: `heading_filter`'s. Returns ``(disturbance, track, magnetic heading,
+    the magnitude test; ``rts``, ``lag_s``: `heading_filter`'s. Returns ``(disturbance, track, magnetic heading,
     gyro heading)``, ``(T,)`` each but the first two.
     """
     tests = DisturbanceTests() if tests is None else tests
@@ -409,6 +460,7 @@ def fuse_disturbance_aware(
         params=params,
         mask=mask,
         rts=rts,
+        lag_s=lag_s,
     )
     return disturbance, track, mag_heading, gyro_heading
 
@@ -424,6 +476,7 @@ def robust_heading(
     residual_bias: bool = True,
     reference_field_uT: Float[ArrayLike, ""] | None = None,
     reference_dip_rad: Float[ArrayLike, ""] | None = None,
+    lag_s: float | None = None,
 ) -> RobustHeading:
     """Disturbance-aware heading of a recording (module docstring), sample by sample.
 
@@ -448,6 +501,8 @@ def robust_heading(
             (else the median strength) and the median inclination of the corrected field over the samples
             whose strength passes the magnitude test (the undisturbed majority's; it looks at the whole
             walk, so give a reference, e.g. from a geomagnetic model, for a strictly causal run).
+        lag_s: with ``fusion.rts``, smooth over only the ``lag_s`` seconds after each sample (a fixed-lag
+            smoother, `heading_filter`'s); None: the whole walk.
     """
     if fusion is None or alignment is None or bias_filter is None:
         from pdrjax.pdr.pipeline import preset_params  # the pipeline imports this module
@@ -500,6 +555,7 @@ def robust_heading(
         tests=tests,
         params=fusion.filter,
         rts=fusion.rts,
+        lag_s=lag_s,
     )
     # Replace the heading: a rotation about the vertical by the filter's correction of the gyro heading.
     correction = geometry.angle_diff(track.heading_rad, gyro_heading)

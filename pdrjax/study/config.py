@@ -293,6 +293,7 @@ class StudyConfig:
     magnetometer error), ``fit_names`` and ``fit_max_steps`` (fit: `PdrParams` paths and
     Levenberg–Marquardt iterations; ipin_eval: ``fit_json``, a fit's values to start from), ``sync`` and ``warmup_s`` (tyrex_heading: the capture time
     alignment scored, ``file`` or ``gyro``, and the seconds not scored after the first sample),
+    ``rts_lag_s`` (tyrex_heading: adds the fixed-lag smoother's rows with that lag, s),
     ``truth_deg`` and ``phone_gyro`` (disturbance_mc: the field turn that counts as disturbed, and a
     phone's gyro trusted as delivered instead of the still-phase bias removal; the detector's settings,
     its debounce included, are ``pdr.fusion.tests``)."""
@@ -314,6 +315,7 @@ class StudyConfig:
     fit_json: str | None = None
     sync: str = "file"
     warmup_s: float = 5.0
+    rts_lag_s: float | None = None
     truth_deg: float = 3.0
     phone_gyro: bool = False
 

@@ -36,7 +36,13 @@ from pathlib import Path
 
 import pandas as pd
 
-from pdrjax.evaluate import PDRJAX_ESTIMATORS, REFERENCE_ESTIMATORS, evaluate_walk, pooled_table
+from pdrjax.evaluate import (
+    PDRJAX_ESTIMATORS,
+    REFERENCE_ESTIMATORS,
+    PdrjaxRobust,
+    evaluate_walk,
+    pooled_table,
+)
 from pdrjax.evaluate.tyrex import find_calibrations, find_walks
 from pdrjax.magnetics import ResidualBiasFilter
 from pdrjax.params import flatten
@@ -77,11 +83,13 @@ def evaluate_tyrex(
     alignment: Alignment | None = None,
     bias_filter: ResidualBiasFilter | None = None,
     fusion: Robust | None = None,
+    lag_s: float | None = None,
     progress: bool = True,
 ) -> tuple[pd.DataFrame, pd.DataFrame, pd.DataFrame]:
     """Every texting walk of ``directory`` scored: ``(per-walk rows, pooled rows, side checks)``; pdrjax's
     estimators with ``alignment``, ``bias_filter`` and ``fusion``'s detector and filter (`PdrjaxRobust`'s
-    defaults when None)."""
+    defaults when None); with ``lag_s`` two more rows, ``pdrjax_lag`` and ``pdrjax_lag_no_detection``:
+    the RTS rows' smoothers over only the ``lag_s`` seconds after each sample (fixed-lag)."""
     try:
         walks = find_walks(directory)
     except FileNotFoundError as error:
@@ -91,11 +99,17 @@ def evaluate_tyrex(
         raise ValueError(
             f"no calib_mag_* folder under {directory} or data.calibration_path {calibration_dirs or None}"
         )
+    own = list(PDRJAX_ESTIMATORS)
+    if lag_s is not None:
+        own += [
+            PdrjaxRobust("pdrjax_lag", rts=True, lag_s=lag_s),
+            PdrjaxRobust("pdrjax_lag_no_detection", detection=False, rts=True, lag_s=lag_s),
+        ]
     estimators = [
         *REFERENCE_ESTIMATORS,
         *(
             dataclasses.replace(estimator, alignment=alignment, bias_filter=bias_filter, fusion=fusion)
-            for estimator in PDRJAX_ESTIMATORS
+            for estimator in own
         ),
     ]
     evaluations = []
@@ -134,6 +148,7 @@ def tyrex_heading_task(config: Config, out_dir: Path, *, progress: bool = True) 
             alignment=params.alignment,
             bias_filter=params.bias_filter,
             fusion=params.fusion if isinstance(params.fusion, Robust) else None,
+            lag_s=study.rts_lag_s,
             progress=progress,
         )
         write_table(checks, out_dir / "checks.csv")

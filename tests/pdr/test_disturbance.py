@@ -358,6 +358,44 @@ def test_smoothed_heading_filter_ignores_padding_and_is_differentiable():
     assert np.isfinite(np.asarray(held.heading_rad)).all() and not np.asarray(held.bias_rad_s).any()
 
 
+def test_fixed_lag_smoother_is_the_rts_smoother_of_the_data_up_to_the_lag():
+    """``lag_s``: each heading is the RTS smoother's over the walk cut ``lag_s`` after its sample (the
+    forward pass is causal, so a cut walk's filter is the whole walk's up to the cut); a lag longer than
+    the walk is the whole-walk smoother; padding is still ignored."""
+    num, lag_s = 600, 0.4  # 20 samples of lag
+    truth, gyro, mag = _filter_inputs(num=num)
+    trusted = (jnp.arange(num) % 150) < 100  # stretches without field, so the lag matters
+    lagged = heading_filter(gyro, mag, trusted, FS, initial_heading=truth[0], rts=True, lag_s=lag_s)
+    lag = round(lag_s * FS)
+    for k in (0, 37, 120, 333, num - lag - 1, num - 5):
+        cut = min(k + lag + 1, num)
+        whole_until = heading_filter(
+            gyro[:cut], mag[:cut], trusted[:cut], FS, initial_heading=truth[0], rts=True
+        )
+        np.testing.assert_allclose(float(lagged.heading_rad[k]), float(whole_until.heading_rad[k]), atol=1e-9)
+        np.testing.assert_allclose(float(lagged.bias_rad_s[k]), float(whole_until.bias_rad_s[k]), atol=1e-12)
+    whole = heading_filter(gyro, mag, trusted, FS, initial_heading=truth[0], rts=True)
+    longer = heading_filter(gyro, mag, trusted, FS, initial_heading=truth[0], rts=True, lag_s=2 * num / FS)
+    np.testing.assert_allclose(np.asarray(longer.heading_rad), np.asarray(whole.heading_rad), atol=1e-9)
+    padded = heading_filter(
+        jnp.concatenate([gyro, jnp.zeros(50)]),
+        jnp.concatenate([mag, jnp.zeros(50)]),
+        jnp.concatenate([trusted, jnp.ones(50, bool)]),
+        FS,
+        initial_heading=truth[0],
+        mask=jnp.arange(num + 50) < num,
+        rts=True,
+        lag_s=lag_s,
+    )
+    np.testing.assert_allclose(
+        np.asarray(padded.heading_rad[:num]), np.asarray(lagged.heading_rad), atol=1e-9
+    )
+    with pytest.raises(ValueError, match="give rts=True"):
+        heading_filter(gyro, mag, trusted, FS, initial_heading=truth[0], lag_s=1.0)
+    with pytest.raises(ValueError, match="lag_s must be a positive"):
+        heading_filter(gyro, mag, trusted, FS, initial_heading=truth[0], rts=True, lag_s=0.0)
+
+
 @pytest.fixture(scope="module")
 def disturbed_walk():
     from pdrjax.sim import Scenario, field_disturbance, simulate

@@ -94,11 +94,16 @@ def test_tyrex_heading_aligns_pdrjax_estimators_with_its_pdr_preset(tmp_path, mo
     monkeypatch.setattr(task, "evaluate_walk", capture)
     overrides = ["experiment=tyrex_heading", f"data.path={TYREX}", f"data.calibration_path={TYREX_CALIB}"]
     with pytest.raises(Stop):
-        tuned = ["pdr.alignment.tilt_gain=0.07", "pdr.fusion.tests.magnitude_tol_uT=7"]
+        tuned = ["pdr.alignment.tilt_gain=0.07", "pdr.fusion.tests.magnitude_tol_uT=7", "study.rts_lag_s=5"]
         run_task(compose([*overrides, *tuned]), tmp_path, progress=False)
     own = {e.name: e for e in seen["estimators"] if isinstance(e, PdrjaxRobust)}
-    assert set(own) == {"pdrjax_robust", "pdrjax_no_detection", "pdrjax_rts", "pdrjax_rts_no_detection"}
+    assert set(own) == {
+        *("pdrjax_robust", "pdrjax_no_detection", "pdrjax_rts", "pdrjax_rts_no_detection"),
+        *("pdrjax_lag", "pdrjax_lag_no_detection"),  # study.rts_lag_s adds the fixed-lag smoother's rows
+    }
     assert own["pdrjax_rts"].rts and own["pdrjax_rts_no_detection"].rts and not own["pdrjax_robust"].rts
+    assert own["pdrjax_lag"].rts and own["pdrjax_lag"].lag_s == 5.0 and own["pdrjax_rts"].lag_s is None
+    assert not own["pdrjax_lag_no_detection"].detection
     for estimator in own.values():  # configs/pdr/phone.yaml, with the command line's override
         assert isinstance(estimator.alignment.gyro_bias, StillPhaseVectors)
         assert float(estimator.alignment.tilt_gain) == pytest.approx(0.07)
