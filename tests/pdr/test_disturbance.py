@@ -330,19 +330,24 @@ def test_smoothing_carries_a_bias_the_end_reveals_back_to_the_start():
     assert std_smoothed[-1] == pytest.approx(std_causal[-1])
 
 
+def _padded_filter(gyro, mag, trusted, extra: int, **kwargs):
+    """`heading_filter` on the inputs padded with ``extra`` masked-out samples."""
+    num = gyro.shape[0]
+    return heading_filter(
+        jnp.concatenate([gyro, jnp.zeros(extra)]),
+        jnp.concatenate([mag, jnp.zeros(extra)]),
+        jnp.concatenate([trusted, jnp.ones(extra, bool)]),
+        FS,
+        mask=jnp.arange(num + extra) < num,
+        **kwargs,
+    )
+
+
 def test_smoothed_heading_filter_ignores_padding_and_is_differentiable():
     truth, gyro, mag = _filter_inputs(num=1000)
     trusted = jnp.ones(1000, bool)
     full = heading_filter(gyro, mag, trusted, FS, initial_heading=truth[0], rts=True)
-    padded = heading_filter(
-        jnp.concatenate([gyro, jnp.zeros(200)]),
-        jnp.concatenate([mag, jnp.zeros(200)]),
-        jnp.concatenate([trusted, jnp.ones(200, bool)]),
-        FS,
-        initial_heading=truth[0],
-        mask=jnp.arange(1200) < 1000,
-        rts=True,
-    )
+    padded = _padded_filter(gyro, mag, trusted, 200, initial_heading=truth[0], rts=True)
     np.testing.assert_allclose(np.asarray(padded.heading_rad[:1000]), np.asarray(full.heading_rad), atol=1e-9)
     np.testing.assert_allclose(np.asarray(padded.heading_rad[1000:]), float(full.heading_rad[-1]))
 
@@ -377,16 +382,7 @@ def test_fixed_lag_smoother_is_the_rts_smoother_of_the_data_up_to_the_lag():
     whole = heading_filter(gyro, mag, trusted, FS, initial_heading=truth[0], rts=True)
     longer = heading_filter(gyro, mag, trusted, FS, initial_heading=truth[0], rts=True, lag_s=2 * num / FS)
     np.testing.assert_allclose(np.asarray(longer.heading_rad), np.asarray(whole.heading_rad), atol=1e-9)
-    padded = heading_filter(
-        jnp.concatenate([gyro, jnp.zeros(50)]),
-        jnp.concatenate([mag, jnp.zeros(50)]),
-        jnp.concatenate([trusted, jnp.ones(50, bool)]),
-        FS,
-        initial_heading=truth[0],
-        mask=jnp.arange(num + 50) < num,
-        rts=True,
-        lag_s=lag_s,
-    )
+    padded = _padded_filter(gyro, mag, trusted, 50, initial_heading=truth[0], rts=True, lag_s=lag_s)
     np.testing.assert_allclose(
         np.asarray(padded.heading_rad[:num]), np.asarray(lagged.heading_rad), atol=1e-9
     )
