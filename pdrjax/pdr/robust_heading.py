@@ -30,7 +30,9 @@ gyro without a still phase needs (on the Tyrex perturbed development walk the bi
 calibrated gyro, +0.19°/s, is learned as +0.16°/s smoothed and not at all causally); after a still-phase
 gyro bias (the IPIN logs) it only lets more of the indoor field in (``experiment=ipin_eval
 pdr.fusion.rts=true``: online closed loop 3.36 → 5.07 % over the 8 development logs), and the phone
-preset keeps it off.
+preset keeps it off. With ``lag_s`` (`heading_filter`, `robust_heading`) the pass is a fixed-lag
+smoother: each sample smoothed over only the ``lag_s`` seconds after it, a heading final that long
+after its sample.
 
 `robust_heading` puts this together from a `Recording`: calibration (ellipsoid, then optionally the
 residual-bias UKF held while disturbed), gyro attitude, detection, the filter, and the attitude with its
