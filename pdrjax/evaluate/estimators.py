@@ -289,7 +289,7 @@ class PdrjaxRobust:
         fusion: a `Robust` whose detector (``tests``, used with ``detection``) and filter noise levels
             (``filter``; without ``detection`` with the innovation gate open, as `no_detection` runs it)
             are taken; its ``rts`` is not (the field above is). None: `Robust()`'s. The
-            ``tyrex_heading`` task passes its ``pdr`` preset's when that fuses robustly.
+            ``tyrex_heading`` task passes its ``pdr`` preset's (`Robust.of`).
         lag_s: with ``rts``, the fixed-lag smoother over the ``lag_s`` seconds after each sample
             (`pdrjax.pdr.heading_filter`'s ``lag_s``: each heading final that long after its sample);
             None: the whole walk.

@@ -119,11 +119,15 @@ def gyro_attitude(
     """
     start = jnp.asarray(start_index)
     bias = jnp.asarray(bias, gyr.dtype)
-    concrete_zero = lambda gain: not is_traced(gain) and float(gain) == 0.0  # noqa: E731
-    if acc is None or (concrete_zero(tilt_gain) and concrete_zero(bias_gain)):
+    if acc is None or (_concrete_zero(tilt_gain) and _concrete_zero(bias_gain)):
         return _prefix_attitude(initial, gyr, dt, bias, start)
     gains = (jnp.asarray(tilt_gain, gyr.dtype), jnp.asarray(bias_gain, gyr.dtype))
     return _looped_attitude(initial, gyr, dt, bias, start, acc, *gains)
+
+
+def _concrete_zero(gain) -> bool:
+    """A gain known to be zero before tracing (a traced zero may change between calls)."""
+    return not is_traced(gain) and jnp.ndim(gain) == 0 and float(gain) == 0.0
 
 
 def _prefix_attitude(initial: Array, gyr: Array, dt, bias: Array, start: Array) -> Array:
@@ -323,8 +327,7 @@ class Alignment(eqx.Module):
         correction, and `gyro_attitude` takes its prefix product; a zero that is an array leaf is traced
         and runs the loop. For values that stay fixed across calls (a constant is part of the compiled
         program)."""
-        gains = (self.tilt_gain, self.bias_gain)
-        if any(is_traced(g) or jnp.ndim(g) != 0 or float(g) != 0.0 for g in gains):
+        if not (_concrete_zero(self.tilt_gain) and _concrete_zero(self.bias_gain)):
             return self
         return eqx.tree_at(lambda alignment: (alignment.tilt_gain, alignment.bias_gain), self, (0.0, 0.0))
 

@@ -313,8 +313,11 @@ def heading_filter(
         k0, k1 = q00 / s, q01 / s
         wanted = jnp.abs(k0 * innovation)
         # No cap on the smoother's forward pass.
-        capped = jnp.where(wanted > max_correction, max_correction / jnp.maximum(wanted, max_correction), 1.0)
-        scale = 1.0 if rts else capped
+        scale = (
+            1.0
+            if rts
+            else jnp.where(wanted > max_correction, max_correction / jnp.maximum(wanted, max_correction), 1.0)
+        )
         # While slewing (correction capped) the innovation is mostly the correction not yet applied: it
         # says nothing about the bias, so the bias learns only from uncapped updates.
         k0, k1 = jnp.where(use, scale * k0, 0.0), jnp.where(use & (scale == 1.0), k1, 0.0)
@@ -510,8 +513,7 @@ def robust_heading(
         from pdrjax.pdr.pipeline import preset_params  # the pipeline imports this module
 
         preset = preset_params(recording)
-        if fusion is None:
-            fusion = preset.fusion if isinstance(preset.fusion, Robust) else Robust()
+        fusion = Robust.of(preset.fusion) if fusion is None else fusion
         alignment = preset.alignment if alignment is None else alignment
         bias_filter = preset.bias_filter if bias_filter is None else bias_filter
     tests = fusion.tests
@@ -597,6 +599,12 @@ class Robust(HeadingFusion):
     filter: HeadingFilterParams = eqx.field(default_factory=HeadingFilterParams)
     rts: bool = eqx.field(default=False, static=True)
     name: ClassVar[str] = "robust"
+
+    @classmethod
+    def of(cls, fusion: HeadingFusion) -> Robust:
+        """``fusion`` itself when it is a `Robust`, else `Robust()`: the disturbance-aware heading of a
+        preset that fuses by Eq. 33 (the paper's) takes the defaults."""
+        return fusion if isinstance(fusion, cls) else cls()
 
     def track_bias(self, field_uT, reference_field_uT, walk, bias_filter, fs=None):
         track = held_residual_bias(

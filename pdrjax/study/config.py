@@ -383,23 +383,19 @@ def validate(config: Config) -> None:
     pdr = config.pdr
     _one_of(pdr.length.model, STEP_LENGTH_MODELS, "pdr.length.model")
     _one_of(pdr.fusion.rule, FUSIONS, "pdr.fusion.rule")
-    _check(
-        not pdr.fusion.rts or pdr.fusion.rule == Robust.name,
-        f"pdr.fusion.rts smooths the robust heading filter: set pdr.fusion.rule={Robust.name} "
-        f"(got rule={pdr.fusion.rule})",
-    )
+    # Robust's own settings (the smoother, the detector, the filter) given with another rule.
+    robust_only = ["pdr.fusion.rts"] if pdr.fusion.rts else []
     for group, defaults in (("tests", DisturbanceTestsConfig()), ("filter", HeadingFilterConfig())):
-        changed = sorted(
-            name
+        robust_only += [
+            f"pdr.fusion.{group}.{name}"
             for name, value in dataclasses.asdict(getattr(pdr.fusion, group)).items()
             if value != getattr(defaults, name)
-        )
-        _check(
-            not changed or pdr.fusion.rule == Robust.name,
-            f"pdr.fusion.{group}.{', '.join(changed)} set the robust fusion's "
-            f"{'detector' if group == 'tests' else 'heading filter'}: set pdr.fusion.rule={Robust.name} "
-            f"(got rule={pdr.fusion.rule})",
-        )
+        ]
+    _check(
+        not robust_only or pdr.fusion.rule == Robust.name,
+        f"{', '.join(robust_only)} set the robust heading filter's smoother, detector or noise levels: "
+        f"set pdr.fusion.rule={Robust.name} (got rule={pdr.fusion.rule})",
+    )
     _one_of(pdr.alignment.gyro_bias, GYRO_BIAS_SOURCES, "pdr.alignment.gyro_bias")
     _one_of(pdr.calibration.prior, CALIBRATION_PRIORS, "pdr.calibration.prior")
 

@@ -90,9 +90,7 @@ def disturbance_setup(config: Config) -> tuple[Scenario, PdrParams]:
         bias = float(np.deg2rad(PHONE_GYRO_BIAS_DEG_S))
         scenario = eqx.tree_at(lambda s: s.sensors.gyro_bias_std, scenario, bias)
         params = eqx.tree_at(lambda p: p.alignment.gyro_bias, params, FactoryCalibrated())
-    if not isinstance(params.fusion, Robust):
-        params = eqx.tree_at(lambda p: p.fusion, params, Robust())
-    return scenario, params
+    return scenario, eqx.tree_at(lambda p: p.fusion, params, Robust.of(params.fusion))
 
 
 def metric_columns(table: pd.DataFrame) -> list[str]:

@@ -264,6 +264,15 @@ def _figures(walk: KeptWalk, table, summary, sweeps: list[str], paths: list[Path
     return [figures.save_figure(fig, path) for fig, path in zip(drawn, paths, strict=True)]
 
 
+def recorded_columns(config: Config, params: PdrParams | None = None) -> dict[str, object]:
+    """What `real_data_output` records beside a real-data task's own columns: the settings, the
+    provenance and, given ``params``, every ``pdr.*`` parameter."""
+    recorded = {**flatten_settings(config), **provenance()}
+    if params is not None:
+        recorded.update(flatten(params, "pdr"))
+    return recorded
+
+
 def real_data_output(
     config: Config,
     out_dir: Path,
@@ -278,11 +287,9 @@ def real_data_output(
     table = finished(out_dir, _describe_config(config))
     skipped = table is not None
     if not skipped:
-        # One concat, not a column at a time (pandas warns of a fragmented frame otherwise).
         table = compute()
-        recorded = {**flatten_settings(config), **provenance()}
-        if params is not None:
-            recorded.update(flatten(params, "pdr"))
+        recorded = recorded_columns(config, params)
+        # One concat, not a column at a time (pandas warns of a fragmented frame otherwise).
         table = pd.concat([table, pd.DataFrame(recorded, index=table.index)], axis=1)
     summary, markdown = summarise(table)
     return _output(config, out_dir, table, summary, markdown, skipped)

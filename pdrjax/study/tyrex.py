@@ -45,12 +45,17 @@ from pdrjax.evaluate import (
 )
 from pdrjax.evaluate.tyrex import find_calibrations, find_walks
 from pdrjax.magnetics import ResidualBiasFilter
-from pdrjax.params import flatten
 from pdrjax.pdr import Alignment, Robust
-from pdrjax.study.config import Config, build_params, flatten_settings
-from pdrjax.study.provenance import provenance
+from pdrjax.study.config import Config, build_params
 from pdrjax.study.summary import frame_markdown
-from pdrjax.study.tasks import TaskOutput, real_data_output, register_task, require_path, write_table
+from pdrjax.study.tasks import (
+    TaskOutput,
+    real_data_output,
+    recorded_columns,
+    register_task,
+    require_path,
+    write_table,
+)
 
 __all__ = ["CHECK_COLUMNS", "evaluate_tyrex", "tyrex_heading_task"]
 
@@ -147,7 +152,7 @@ def tyrex_heading_task(config: Config, out_dir: Path, *, progress: bool = True) 
             warmup_s=study.warmup_s,
             alignment=params.alignment,
             bias_filter=params.bias_filter,
-            fusion=params.fusion if isinstance(params.fusion, Robust) else None,
+            fusion=Robust.of(params.fusion),
             lag_s=study.rts_lag_s,
             progress=progress,
         )
@@ -155,7 +160,7 @@ def tyrex_heading_task(config: Config, out_dir: Path, *, progress: bool = True) 
         return pd.concat([rows, pooled], ignore_index=True)
 
     def summarise(table: pd.DataFrame):
-        recorded = {*flatten_settings(config), *provenance(), *flatten(params, "pdr")}
+        recorded = recorded_columns(config, params)
         scores = table[[c for c in table.columns if c not in recorded]]
         is_pooled = scores.walk.astype(str).str.startswith("pooled ")
         pooled = scores[is_pooled].dropna(axis=1, how="all").reset_index(drop=True)
